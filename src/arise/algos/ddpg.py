@@ -1,0 +1,135 @@
+"""Deep Deterministic Policy Gradient (Lillicrap et al. 2015), as the capstone report uses it.
+
+Per update, with a batch of N transitions (s, a, r, s', terminated):
+    y   = r + gamma * (1 - terminated) * Q'(s', mu'(s'))          target nets, eval mode
+    L_Q = 1/N * sum (y - Q(s, a))^2                                eq. 5: the MEAN (the report's
+                                                                   bug was a sum)
+    L_mu = -1/N * sum Q(s, mu(s))                                  its gradient is eq. 4, the
+                                                                   action gradient of Q averaged
+                                                                   over the batch
+    theta' <- tau * theta + (1 - tau) * theta'                     eq. 3, both networks
+Exploration: mu(s) + scale(epoch) * range * noise, clipped to [-1, 1] (§3.2.6), or
+epsilon-greedy. docs/deviations.md lists every departure from the paper and the report.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from arise.buffers import Batch, range_normalize
+from arise.config import RunConfig
+from arise.nets import DeterministicActor, FlatAdam, LateActionCritic, flatten_parameters, polyak_update
+from arise.noise import epsilon_at, lr_factor, make_noise, noise_scale
+
+ACTION_RANGE = 2.0  # actions live in [-1, 1] inside the algorithm
+
+
+class DDPG:
+    def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
+        self.config = config
+        self.act_dim = act_dim
+        self.device = torch.device(config.torch_device)
+        self.state_range, self.action_range = config.state_range, config.action_range
+
+        init = torch.Generator().manual_seed(seed)
+        self.actor = DeterministicActor(obs_dim, act_dim, config.actor_layers, config.actor_batch_norm,
+                                        config.dropout, init).to(self.device)
+        self.critic = LateActionCritic(obs_dim, act_dim, config.critic_layers, config.critic_batch_norm,
+                                       config.dropout, init).to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).eval().requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).eval().requires_grad_(False)
+        for net in (self.actor, self.critic, self.actor_target, self.critic_target):
+            flatten_parameters(net)
+        self.actor_optimizer = FlatAdam(list(self.actor.parameters()), self.actor.flat_parameters,
+                                        lr=config.actor_learning_rate)
+        self.critic_optimizer = FlatAdam(list(self.critic.parameters()), self.critic.flat_parameters,
+                                         lr=config.critic_learning_rate, weight_decay=config.critic_weight_decay)
+        # Batch norm and dropout act differently in train and eval mode; plain MLPs need no switching.
+        self._mode_matters = any(isinstance(m, torch.nn.BatchNorm1d | torch.nn.Dropout)
+                                 for m in (*self.actor.modules(), *self.critic.modules()))
+
+        self.rng = np.random.default_rng(seed)
+        self.noise = make_noise(config.noise_type, act_dim, sigma=config.sigma, theta=config.theta,
+                                dt=config.ou_dt, rng=np.random.default_rng(seed + 1))
+        self.epoch = 0
+        self.begin_epoch(0)
+
+    # --- the Algorithm contract ----------------------------------------------------------------
+    def begin_epoch(self, epoch: int) -> None:
+        """Set the epoch-driven schedules: noise scale, epsilon, learning rates."""
+        c = self.config
+        self.epoch = epoch
+        self.noise_scale = noise_scale(epoch, c.initial_noise_scale, c.noise_decay, c.noise_decay_form,
+                                       c.noise_threshold)
+        self.epsilon = epsilon_at(epoch, c.epsilon, c.epsilon_decay, c.noise_threshold)
+        factor = lr_factor(epoch, c.lr_decay_milestones, c.lr_decay_factor)
+        self.actor_optimizer.lr = c.actor_learning_rate * factor
+        self.critic_optimizer.lr = c.critic_learning_rate * factor
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        if explore and self.config.epsilon_greedy and self.rng.random() < self.epsilon:
+            return self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32)
+        if self._mode_matters:
+            self.actor.eval()  # batch norm uses running statistics for a single state
+        state = torch.as_tensor(range_normalize(obs, self.state_range), dtype=torch.float32,
+                                device=self.device)
+        action = self.actor(state.unsqueeze(0))[0].cpu().numpy()
+        if explore and not self.config.epsilon_greedy and self.noise_scale > 0:
+            action = np.clip(action + self.noise_scale * ACTION_RANGE * self.noise(), -1.0, 1.0)
+        return action
+
+    def reset_noise(self) -> None:
+        self.noise.reset()
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        obs, actions, rewards, next_obs, terminated = (
+            torch.from_numpy(x).to(self.device) for x in batch[:5])
+        n = rewards.shape[0]
+        if self._mode_matters:
+            self.actor.train()
+            self.critic.train()
+
+        target = self.td_target(rewards, next_obs, terminated)
+        q = self.critic(obs, actions)
+        assert q.shape == target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
+        critic_loss = F.mse_loss(q, target)  # eq. 5, the mean over the batch
+        self.critic_optimizer.step(critic_loss)
+
+        # eq. 4: differentiated for the actor's weights only; the critic's weights get no gradient.
+        actor_loss = -self.critic(obs, range_normalize(self.actor(obs), self.action_range)).mean()
+        self.actor_optimizer.step(actor_loss)
+
+        polyak_update(self.critic, self.critic_target, self.config.tau)
+        polyak_update(self.actor, self.actor_target, self.config.tau)
+        critic_value, actor_value, q_mean = torch.stack(
+            [critic_loss.detach(), actor_loss.detach(), q.detach().mean()]).tolist()
+        return {"critic_loss": critic_value, "actor_loss": actor_value, "q_mean": q_mean}
+
+    @torch.no_grad()
+    def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
+        """y = r + gamma * (1 - terminated) * Q'(s', mu'(s')): a fall ends the return, a time
+        limit (truncation) does not, so truncated transitions still bootstrap."""
+        next_q = self.critic_target(next_obs, range_normalize(self.actor_target(next_obs), self.action_range))
+        return rewards + self.config.gamma * (1.0 - terminated) * next_q
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "noise": self.noise.state_dict(), "rng": self.rng.bit_generator.state, "epoch": self.epoch,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in ("actor", "critic", "actor_target", "critic_target", "actor_optimizer", "critic_optimizer"):
+            getattr(self, name).load_state_dict(state[name])
+        self.noise.load_state_dict(state["noise"])
+        self.rng.bit_generator.state = state["rng"]
+        self.begin_epoch(state["epoch"])

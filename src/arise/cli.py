@@ -1,0 +1,115 @@
+"""`arise train|evaluate|random|envs`: the command line.
+
+User errors (AriseError) print one line and exit with code 2; `--debug` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from arise.errors import AriseError
+
+EXIT_USER_ERROR = 2
+
+
+def _train(args: argparse.Namespace) -> None:
+    from arise import config as cfg
+
+    if args.help_config:
+        print(cfg.describe())
+        return
+    config = cfg.load(args.config, args.set)
+    from arise.train import train
+
+    result = train(config, Path(args.runs_dir), args.name)
+    final = result.evaluations[-1][1] if result.evaluations else None
+    print(f"run saved in {result.run_dir}" + (f"; final {final.summary()}" if final else ""))
+
+
+def _evaluate(args: argparse.Namespace) -> None:
+    from arise.envs import make_env
+    from arise.evaluate import evaluate, load_agent
+
+    config, agent = load_agent(args.run, f"{args.checkpoint}.pt")
+    env = make_env(config.env)
+    try:
+        result = evaluate(agent, env, args.episodes, args.seed if args.seed is not None else config.seed)
+    finally:
+        env.close()
+    print(f"{config.algorithm} on {config.env}: {result.summary()}")
+
+
+def _random(args: argparse.Namespace) -> None:
+    from arise.random_policy import run_random, save
+
+    result = run_random(args.env, args.episodes, args.seed)
+    out = Path(args.out) if args.out else Path("runs") / f"random-{args.env}"
+    figure = save(result, out)
+    print(result.summary())
+    print(f"saved {out / 'random.json'} and {figure}")
+
+
+def _envs(args: argparse.Namespace) -> None:
+    from arise.envs import REGISTRY
+
+    for name, body in REGISTRY.items():
+        print(f"{name:18} {body.env_id:22} {body.description}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="arise", description="Teach simulated bodies to walk.")
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    train = sub.add_parser("train", help="train an agent (default: DDPG on Pendulum)",
+                           description="Train from a params.json-style config or a preset name "
+                           "(e.g. ddpg/pendulum, ddpg/report). Without CONFIG: the Pendulum preset.")
+    train.add_argument("config", nargs="?", help="config file or preset name")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a config key, e.g. --set tau=0.005 (repeatable; values are JSON)")
+    train.add_argument("--name", help="run directory name (default: env-algo-seed-time)")
+    train.add_argument("--runs-dir", default="runs", help="where run directories go (default: runs)")
+    train.add_argument("--help-config", action="store_true", help="list every config key and exit")
+    train.set_defaults(func=_train)
+
+    ev = sub.add_parser("evaluate", help="evaluate a saved agent deterministically",
+                        description="Print mean ± std return of a saved agent over N episodes.")
+    ev.add_argument("run", help="run directory or checkpoint file")
+    ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--checkpoint", choices=["latest", "best"], default="latest",
+                    help="which checkpoint of a run directory (default: latest)")
+    ev.add_argument("--seed", type=int, help="evaluation seed (default: the run's)")
+    ev.set_defaults(func=_evaluate)
+
+    rnd = sub.add_parser("random", help="the report's random-policy benchmark",
+                         description="Best and average time alive and average reward of uniform random actions.")
+    rnd.add_argument("env", help="short name (arise envs) or Gymnasium id")
+    rnd.add_argument("--episodes", type=int, default=500, help="episodes (default: 500, as the report)")
+    rnd.add_argument("--seed", type=int, default=0)
+    rnd.add_argument("--out", help="output directory (default: runs/random-ENV)")
+    rnd.set_defaults(func=_random)
+
+    envs = sub.add_parser("envs", help="list the bodies arise knows by name")
+    envs.set_defaults(func=_envs)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except AriseError as error:
+        if args.debug:
+            raise
+        print(f"arise: error: {error}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("arise: interrupted; the last checkpoint and all logs are kept", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,220 @@
+"""The run config: the report's `params.json` (Table 1) plus what a modern run needs.
+
+Every field is typed, ranged and documented. Unknown keys are rejected with the closest valid name,
+and everything is checked before any environment is built. Epochs are the report's: `steps`
+environment steps each; schedules (noise decay, noise threshold, learning-rate milestones) count them.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from arise.errors import ConfigError
+
+PRESET_PACKAGE = "arise.presets"
+DEFAULT_PRESET = "ddpg/pendulum"
+
+
+class RunConfig(BaseModel):
+    """One training run. Field names follow the report's Table 1 where it has them."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    # --- Table 1 -------------------------------------------------------------------------------
+    device: Literal["cpu", "gpu", "cuda", "auto"] = Field(
+        "cpu", description="Where the networks run. 'gpu' is the report's spelling of 'cuda'.")
+    plot: Literal["tensorboard", "tensorflow", "matplotlib", "all", "none"] = Field(
+        "all", description="Where metrics go besides the CSV: TensorBoard ('tensorflow' is the "
+        "report's spelling), a matplotlib PNG at the end, both ('all') or neither.")
+    render: bool = Field(False, description="Record a video of one evaluation episode at the end "
+                         "(never the training env: Roboschool broke when rendering it).")
+    reset: bool = Field(True, description="Reset the environment when an epoch ends, so episodes "
+                        "last at most `steps` actions as in the report. Episodes always end at a "
+                        "fall (termination) and at the env's time limit.")
+    train: bool = Field(True, description="Train the agent; false evaluates it (with load_weights).")
+    load_weights: bool = Field(False, description="Start from the checkpoint at `weights_path`.")
+    epochs: int = Field(10000, ge=1, description="Number of epochs.")
+    steps: int = Field(100, ge=1, description="Environment steps (actions) in one epoch.")
+    batch_size: int = Field(64, ge=1, description="Transitions sampled from memory per update.")
+    warm_up: int = Field(64, ge=0, description="Environment steps before the first update.")
+    actor_layers: list[int] = Field([400, 300], min_length=1, description="Actor hidden sizes.")
+    critic_layers: list[int] = Field([400, 300], min_length=2, description="Critic hidden sizes; "
+                                     "the action enters before the last one.")
+    actor_batch_norm: bool = Field(True, description="Batch norm after each actor hidden layer.")
+    critic_batch_norm: bool = Field(True, description="Batch norm after the critic's state layers.")
+    actor_learning_rate: float = Field(1e-4, gt=0, le=1, description="Adam step size, actor.")
+    critic_learning_rate: float = Field(1e-3, gt=0, le=1, description="Adam step size, critic.")
+    gamma: float = Field(0.99, ge=0, le=1, description="Discount factor.")
+    dropout: float = Field(0.0, ge=0, lt=1, description="Dropout probability after hidden layers.")
+    epsilon_greedy: bool = Field(False, description="Explore epsilon-greedily (uniform random "
+                                 "action with probability epsilon) instead of adding noise.")
+    noise_threshold: int = Field(500, ge=0, description="Epoch from which no noise is added.")
+    noise_decay: float = Field(0.99, ge=0, description="Noise decay: the factor per epoch "
+                               "(power form) or alpha in exp(-alpha*epoch) (exponential form).")
+    reward_multiply: float = Field(1.0, gt=0, description="Rewards are multiplied by this before "
+                                   "they are stored (logged rewards stay raw).")
+    sigma: float = Field(0.2, ge=0, description="Noise scale: OU sigma, or Gaussian std.")
+    tau: float = Field(0.001, gt=0, le=1, description="Soft target update rate.")
+    theta: float = Field(0.15, ge=0, description="OU mean reversion rate.")
+
+    # --- beyond Table 1 ------------------------------------------------------------------------
+    env: str = Field("humanoid", description="Short name (see `arise envs`) or any Gymnasium id.")
+    seed: int = Field(0, ge=0, description="Seeds every random source of the run.")
+    algorithm: Literal["ddpg"] = Field("ddpg", description="Learning algorithm.")
+    buffer_size: int = Field(1_000_000, ge=1, description="Replay memory capacity.")
+    critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic "
+                                       "(the paper uses 1e-2; the report none).")
+    noise_type: Literal["ou", "gaussian"] = Field("ou", description="Exploration noise process.")
+    noise_decay_form: Literal["power", "exponential"] = Field(
+        "power", description="power: scale*noise_decay**epoch; exponential: scale*exp(-noise_decay"
+        "*epoch) (the report's eq. 6).")
+    initial_noise_scale: float = Field(1.0, ge=0, description="Noise scale at epoch 0, relative "
+                                       "to the action range (2 for actions in [-1, 1]).")
+    ou_dt: float = Field(1.0, gt=0, description="OU time step (the paper gives none; 1 is the "
+                         "report's discrete form).")
+    epsilon: float = Field(1.0, ge=0, le=1, description="Epsilon-greedy probability at epoch 0.")
+    epsilon_decay: float = Field(0.99, ge=0, le=1, description="Epsilon factor per epoch.")
+    random_warm_up: bool = Field(False, description="Act uniformly at random during warm-up.")
+    lr_decay_milestones: list[int] = Field(
+        [], description="Epochs at which both learning rates are multiplied by lr_decay_factor "
+        "(the report: 100, 300, 600, 1000, ...). Empty: no decay.")
+    lr_decay_factor: float = Field(0.5, gt=0, le=1, description="Learning-rate decay factor.")
+    state_range: float | None = Field(None, gt=0, description="The report's state normalisation: "
+                                      "(s + range/2) / range, e.g. 10 for states in [-5, 5].")
+    action_range: float | None = Field(None, gt=0, description="The same for actions (2 for [-1, 1]).")
+    eval_interval: int = Field(10, ge=0, description="Epochs between evaluations (0: only at the end).")
+    eval_episodes: int = Field(10, ge=1, description="Deterministic episodes per evaluation.")
+    checkpoint_interval: int = Field(10, ge=1, description="Epochs between checkpoints.")
+    weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
+    threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
+
+    @field_validator("actor_layers", "critic_layers")
+    @classmethod
+    def _positive_layers(cls, layers: list[int]) -> list[int]:
+        if any(size < 1 for size in layers):
+            raise ValueError("every layer needs at least one unit")
+        return layers
+
+    @field_validator("lr_decay_milestones")
+    @classmethod
+    def _sorted_milestones(cls, milestones: list[int]) -> list[int]:
+        if milestones != sorted(set(milestones)) or any(m < 1 for m in milestones):
+            raise ValueError("milestones must be distinct positive epochs in increasing order")
+        return milestones
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RunConfig:
+        if self.batch_size > self.buffer_size:
+            raise ValueError(f"batch_size ({self.batch_size}) is bigger than buffer_size "
+                             f"({self.buffer_size}); lower batch_size or raise buffer_size")
+        if self.load_weights and not self.weights_path:
+            raise ValueError("load_weights is true but weights_path is empty; set weights_path "
+                             "to a checkpoint file or run directory")
+        if not self.train and not self.load_weights:
+            raise ValueError("train is false but load_weights is false: there is nothing to "
+                             "evaluate; set load_weights and weights_path")
+        return self
+
+    @property
+    def total_steps(self) -> int:
+        return self.epochs * self.steps
+
+    @property
+    def torch_device(self) -> str:
+        return {"gpu": "cuda"}.get(self.device, self.device)
+
+
+def _closest(name: str) -> str:
+    match = difflib.get_close_matches(name, list(RunConfig.model_fields), n=1, cutoff=0.5)
+    return f"; did you mean '{match[0]}'?" if match else "; see `arise train --help-config`"
+
+
+def _one_line(error: ValidationError, source: str) -> str:
+    parts = []
+    for item in error.errors():
+        where = ".".join(str(p) for p in item["loc"])
+        if item["type"] == "extra_forbidden":
+            parts.append(f"unknown key '{where}'{_closest(str(item['loc'][0]))}")
+        elif where:
+            parts.append(f"{where}: {item['msg']} (got {item['input']!r})")
+        else:
+            parts.append(item["msg"].removeprefix("Value error, "))
+    return f"{source}: " + "; ".join(parts)
+
+
+def validate(values: dict[str, Any], source: str = "config") -> RunConfig:
+    """Build a RunConfig from plain values; any problem becomes one ConfigError line."""
+    try:
+        return RunConfig(**values)
+    except ValidationError as error:
+        raise ConfigError(_one_line(error, source)) from None
+
+
+def preset_names() -> list[str]:
+    root = resources.files(PRESET_PACKAGE)
+    names = []
+    for algo_dir in root.iterdir():
+        if algo_dir.is_dir():
+            names += [f"{algo_dir.name}/{f.name[:-5]}" for f in algo_dir.iterdir() if f.name.endswith(".json")]
+    return sorted(names)
+
+
+def read_json(path: str | Path) -> dict[str, Any]:
+    """Read a config file, or a preset by name (`ddpg/pendulum`)."""
+    path = Path(path)
+    if not path.exists():
+        preset = resources.files(PRESET_PACKAGE).joinpath(f"{path.as_posix().removesuffix('.json')}.json")
+        if not preset.is_file():
+            raise ConfigError(f"config '{path}' not found: give a JSON file or a preset "
+                              f"({', '.join(preset_names())})")
+        text, source = preset.read_text(), f"preset {path}"
+    else:
+        text, source = path.read_text(), str(path)
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"{source} is not valid JSON: {error.msg} at line {error.lineno} "
+                          f"column {error.colno}") from None
+    if not isinstance(values, dict):
+        raise ConfigError(f"{source} must hold a JSON object of config keys")
+    return values
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, Any]:
+    """`key=value` pairs from the command line; values are JSON where they parse, else strings."""
+    overrides: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set '{pair}' is not key=value, e.g. --set tau=0.005")
+        try:
+            overrides[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            overrides[key.strip()] = raw
+    return overrides
+
+
+def load(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
+    """Read a config (or the default preset), apply `--set` overrides, validate."""
+    values = read_json(path or DEFAULT_PRESET)
+    values.update(parse_overrides(overrides or []))
+    return validate(values, source=str(path or f"preset {DEFAULT_PRESET}"))
+
+
+def dump(config: RunConfig, path: Path) -> None:
+    path.write_text(json.dumps(config.model_dump(), indent=2) + "\n")
+
+
+def describe() -> str:
+    """Every field with its type, default and meaning, for `--help-config`."""
+    lines = []
+    for name, field in RunConfig.model_fields.items():
+        kind = getattr(field.annotation, "__name__", str(field.annotation)).replace("typing.", "")
+        lines.append(f"  {name} ({kind}, default {field.default!r}): {field.description}")
+    return "\n".join(lines)

@@ -1,0 +1,79 @@
+"""Environments: short names for the report's bodies, resolved to real Gymnasium environments.
+
+Any registered Gymnasium id works too. Actions are rescaled at this boundary so that algorithms
+always act in [-1, 1].
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.wrappers import RescaleAction
+
+from arise.errors import EnvError
+
+
+@dataclass(frozen=True)
+class Body:
+    env_id: str
+    description: str
+    package: str  # what to pip install when its simulator is missing
+
+
+REGISTRY: dict[str, Body] = {
+    "humanoid": Body("HumanoidBulletEnv-v0", "PyBullet's port of RoboschoolHumanoid-v1, the report's body",
+                     "pybullet pybullet-envs-gymnasium"),
+    "humanoid-mujoco": Body("Humanoid-v5", "Gymnasium MuJoCo humanoid, the modern reference", "gymnasium[mujoco]"),
+    "walker2d": Body("Walker2d-v5", "MuJoCo 2D walker", "gymnasium[mujoco]"),
+    "bipedal": Body("BipedalWalker-v3", "Box2D bipedal walker, one of the report's agents", "gymnasium[box2d]"),
+    "inverted-pendulum": Body("InvertedPendulum-v5", "MuJoCo cart-pole, one of the report's agents",
+                              "gymnasium[mujoco]"),
+    "pendulum": Body("Pendulum-v1", "classic swing-up, the report's validation task", "gymnasium"),
+}
+
+
+def _register_pybullet() -> None:
+    try:
+        import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv ids)
+    except ImportError as error:
+        raise EnvError(f"PyBullet environments need their simulator: pip install "
+                       f"{REGISTRY['humanoid'].package} ({error})") from None
+
+
+def resolve(name: str) -> str:
+    """A short name or Gymnasium id -> a registered Gymnasium id, or an EnvError with close matches."""
+    env_id = REGISTRY[name].env_id if name in REGISTRY else name
+    if "Bullet" in env_id:
+        _register_pybullet()
+    if env_id not in gym.registry:
+        candidates = list(REGISTRY) + list(gym.registry)
+        close = difflib.get_close_matches(name, candidates, n=3, cutoff=0.5)
+        hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else "; see `arise envs`"
+        raise EnvError(f"unknown environment '{name}'{hint}")
+    return env_id
+
+
+def make_env(name: str, render_mode: str | None = None) -> gym.Env:
+    """Build the environment with actions rescaled to [-1, 1]."""
+    env_id = resolve(name)
+    try:
+        env = gym.make(env_id, render_mode=render_mode)
+    except (ImportError, gym.error.DependencyNotInstalled) as error:
+        package = next((b.package for b in REGISTRY.values() if b.env_id == env_id), "its simulator")
+        raise EnvError(f"environment '{name}' needs a simulator that is not installed: "
+                       f"pip install {package} ({error})") from None
+    if not isinstance(env.action_space, gym.spaces.Box) or not isinstance(env.observation_space, gym.spaces.Box):
+        env.close()
+        raise EnvError(f"environment '{name}' must have continuous (Box) observations and actions")
+    low, high = env.action_space.low, env.action_space.high
+    if not (np.all(low == -1.0) and np.all(high == 1.0)):
+        ones = np.ones(env.action_space.shape, dtype=np.float32)
+        env = RescaleAction(env, -ones, ones)
+    return env
+
+
+def space_dims(env: gym.Env) -> tuple[int, int]:
+    return int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))

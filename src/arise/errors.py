@@ -1,0 +1,17 @@
+"""The one exception type users see: a problem with their input, and how to fix it."""
+
+
+class AriseError(Exception):
+    """A user-facing error. The CLI prints its message as one line and exits with code 2."""
+
+
+class ConfigError(AriseError):
+    """A config file, key or value is wrong."""
+
+
+class CheckpointError(AriseError):
+    """A checkpoint is missing, unreadable or does not match the config."""
+
+
+class EnvError(AriseError):
+    """An environment cannot be found or built."""

@@ -1,0 +1,60 @@
+"""PNG figures from the CSV logs (the CSV is the source; TensorBoard is for live viewing)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: no display on servers or CI
+import matplotlib.pyplot as plt
+
+from arise.log import read_csv
+
+CURVE_PANELS = [
+    ("rollout/epoch_reward", "reward per epoch"),
+    ("eval/mean_return", "evaluation return"),
+    ("train/critic_loss", "critic loss"),
+    ("rollout/episode_length", "steps before falling (episode length)"),
+]
+
+
+def _finite(xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]:
+    pairs = [(x, y) for x, y in zip(xs, ys, strict=True) if not math.isnan(y)]
+    return [p[0] for p in pairs], [p[1] for p in pairs]
+
+
+def learning_curve(metrics_csv: Path, out: Path, title: str) -> Path:
+    columns = read_csv(metrics_csv)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    for ax, (key, label) in zip(axes.flat, CURVE_PANELS, strict=True):
+        xs, ys = _finite(columns.get("step", []), columns.get(key, []))
+        ax.plot(xs, ys, marker="o" if key.startswith("eval/") else None, markersize=3)
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("environment steps")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def random_policy_figure(rewards: list[float], lengths: list[int], out: Path, title: str) -> Path:
+    """The report's fig. 4: reward and time alive per episode under random actions."""
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    episodes = range(1, len(rewards) + 1)
+    top.plot(episodes, rewards)
+    top.set_ylabel("episode reward")
+    bottom.plot(episodes, lengths)
+    bottom.set_ylabel("steps alive")
+    bottom.set_xlabel("episode")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

@@ -1,0 +1,258 @@
+"""The one training loop (report §3.2.6): act, step, store, update, evaluate, log, checkpoint.
+
+Epochs are `steps` environment steps. One gradient update per step once `warm_up` steps have been
+taken and the memory holds a batch. The run directory receives the resolved config, metrics.csv,
+episodes.csv, TensorBoard events, checkpoints and plots; nothing in an existing run is overwritten.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from arise import checkpoint
+from arise.algos import Algorithm, make_algorithm
+from arise.buffers import ReplayBuffer
+from arise.config import RunConfig, dump
+from arise.envs import make_env, space_dims
+from arise.errors import CheckpointError, ConfigError
+from arise.evaluate import Evaluation, evaluate
+from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog
+
+AVERAGE_WINDOW = 100  # episodes in the running average reward
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    history: list[dict[str, Any]] = field(default_factory=list)  # one row per epoch
+    evaluations: list[tuple[int, Evaluation]] = field(default_factory=list)  # (env step, result)
+
+    @property
+    def best_eval(self) -> float:
+        return max((e.mean for _, e in self.evaluations), default=float("-inf"))
+
+
+def check_device(config: RunConfig) -> str:
+    device = config.torch_device
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device '{config.device}' requested but CUDA is not available here; "
+                          "use --set device=cpu (or auto)")
+    return device
+
+
+def new_run_dir(config: RunConfig, runs_root: Path, name: str | None) -> Path:
+    """A fresh run directory; refuses one that already holds anything."""
+    name = name or f"{config.env}-{config.algorithm}-s{config.seed}-{datetime.now():%Y%m%d-%H%M%S}"
+    run_dir = runs_root / name
+    if run_dir.exists() and any(run_dir.iterdir()):
+        raise ConfigError(f"run directory '{run_dir}' already exists and is not empty; choose another "
+                          "--name (nothing in it was touched)")
+    return run_dir
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def load_agent_weights(agent: Algorithm, path: str, obs_dim: int, act_dim: int) -> None:
+    payload = checkpoint.load(path)
+    if (payload.get("obs_dim"), payload.get("act_dim")) != (obs_dim, act_dim):
+        raise CheckpointError(f"checkpoint '{path}' is for obs/act dims {payload.get('obs_dim')}/"
+                              f"{payload.get('act_dim')}, this env has {obs_dim}/{act_dim}")
+    try:
+        agent.load_state_dict(payload["agent"])
+    except (KeyError, RuntimeError) as error:
+        first = str(error).splitlines()[0]
+        raise CheckpointError(f"checkpoint '{path}' does not fit this config's networks ({first}); "
+                              "use the config it was trained with") from None
+
+
+class Trainer:
+    """Holds one run's pieces; `run()` executes it. Built fully (and so validated) before any
+    file is written."""
+
+    def __init__(self, config: RunConfig, run_dir: Path) -> None:
+        self.config = config
+        self.device = check_device(config)
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        seed_everything(config.seed)
+        self.env = make_env(config.env)
+        self.eval_env = make_env(config.env)
+        self.obs_dim, self.act_dim = space_dims(self.env)
+        self.agent = make_algorithm(config.model_copy(update={"device": self.device}), self.obs_dim,
+                                    self.act_dim, config.seed)
+        if config.load_weights:
+            load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
+        self.memory = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, seed=config.seed + 2)
+        self.env.action_space.seed(config.seed + 3)
+        self.run_dir = run_dir
+        self.result = TrainResult(run_dir)
+        self.step = 0
+        self.episodes = 0
+        self.best_eval = float("-inf")
+
+    # --- run directory ---------------------------------------------------------------------------
+    def _open_logs(self) -> None:
+        (self.run_dir / "plots").mkdir(parents=True, exist_ok=True)
+        dump(self.config, self.run_dir / "config.json")
+        self.metrics = CsvLog(self.run_dir / "metrics.csv", EPOCH_FIELDS)
+        self.episode_log = CsvLog(self.run_dir / "episodes.csv", EPISODE_FIELDS)
+        self.tensorboard = TensorBoardLog(self.run_dir / "tb") if self.config.plot in (
+            "tensorboard", "tensorflow", "all") else None
+
+    def _close_logs(self) -> None:
+        self.metrics.close()
+        self.episode_log.close()
+        if self.tensorboard:
+            self.tensorboard.close()
+        self.env.close()
+        self.eval_env.close()
+
+    def save_checkpoint(self, name: str, epoch: int) -> None:
+        checkpoint.save({
+            "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
+            "agent": self.agent.state_dict(), "epoch": epoch, "step": self.step, "episodes": self.episodes,
+        }, self.run_dir / checkpoint.CHECKPOINT_DIR / name)
+
+    # --- the loop --------------------------------------------------------------------------------
+    def run(self) -> TrainResult:
+        self._open_logs()
+        try:
+            if self.config.train:
+                self._train()
+            else:
+                self._evaluate(epoch=0)
+        finally:
+            self._close_logs()
+        if self.config.plot in ("matplotlib", "all") and self.result.history:
+            from arise.plots import learning_curve
+
+            learning_curve(self.run_dir / "metrics.csv", self.run_dir / "plots" / "learning_curve.png",
+                           title=f"{self.config.algorithm.upper()} on {self.config.env}")
+        if self.config.render:
+            from arise.video import record_episode
+
+            record_episode(self.agent, self.config.env, self.run_dir / "videos" / "final.gif",
+                           seed=self.config.seed)
+        return self.result
+
+    def _train(self) -> None:
+        c = self.config
+        recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
+        start = time.perf_counter()
+        obs, _ = self.env.reset(seed=c.seed)
+        self.agent.reset_noise()
+        episode_return, episode_length = 0.0, 0
+        progress = tqdm(total=c.total_steps, unit="step", disable=None, dynamic_ncols=True)
+        for epoch in range(c.epochs):
+            self.agent.begin_epoch(epoch)
+            epoch_start, epoch_reward = time.perf_counter(), 0.0
+            losses: dict[str, float] = {}
+            updates = 0
+            finished: list[tuple[float, int]] = []
+            for _ in range(c.steps):
+                if self.step < c.warm_up and c.random_warm_up:
+                    action = self.env.action_space.sample().astype(np.float32)
+                else:
+                    action = self.agent.act(obs, explore=True)
+                next_obs, reward, terminated, truncated, _ = self.env.step(action)
+                reward = float(reward)
+                self.memory.remember(obs, action, reward * c.reward_multiply, next_obs, terminated, truncated,
+                                     state_range=c.state_range, action_range=c.action_range)
+                self.step += 1
+                epoch_reward += reward
+                episode_return += reward
+                episode_length += 1
+                if self.step >= c.warm_up and len(self.memory) >= c.batch_size:
+                    for key, value in self.agent.update(self.memory.samples(c.batch_size)).items():
+                        losses[key] = losses.get(key, 0.0) + value
+                    updates += 1
+                if terminated or truncated:
+                    finished.append(self._end_episode(episode_return, episode_length, bool(terminated)))
+                    recent_returns.append(episode_return)
+                    obs, _ = self.env.reset()
+                    self.agent.reset_noise()
+                    episode_return, episode_length = 0.0, 0
+                else:
+                    obs = next_obs
+            if c.reset and episode_length > 0:  # the report's episodes end with the epoch
+                finished.append(self._end_episode(episode_return, episode_length, False))
+                recent_returns.append(episode_return)
+                obs, _ = self.env.reset()
+                self.agent.reset_noise()
+                episode_return, episode_length = 0.0, 0
+
+            elapsed = time.perf_counter() - epoch_start
+            row: dict[str, Any] = {
+                "epoch": epoch, "step": self.step, "time/elapsed_s": time.perf_counter() - start,
+                "time/sps": c.steps / elapsed if elapsed > 0 else float("nan"),
+                "rollout/epoch_reward": epoch_reward, "rollout/reward_per_action": epoch_reward / c.steps,
+                "rollout/episodes": len(finished),
+                "rollout/episode_reward": float(np.mean([r for r, _ in finished])) if finished else float("nan"),
+                "rollout/episode_length": float(np.mean([n for _, n in finished])) if finished else float("nan"),
+                "rollout/average_reward": float(np.mean(recent_returns)) if recent_returns else float("nan"),
+                "rollout/noise_scale": getattr(self.agent, "noise_scale", float("nan")),
+                **{f"train/{k}": v / updates for k, v in losses.items()},
+                **self._learning_rates(),
+            }
+            last = epoch == c.epochs - 1
+            if (c.eval_interval and (epoch + 1) % c.eval_interval == 0) or last:
+                row.update(self._evaluate(epoch))
+            self._log(row)
+            progress.update(c.steps)
+            progress.set_postfix(ret=f"{row['rollout/average_reward']:.1f}", sps=f"{row['time/sps']:.0f}",
+                                 refresh=False)
+            if (epoch + 1) % c.checkpoint_interval == 0 or last:
+                self.save_checkpoint(checkpoint.LATEST, epoch + 1)
+        progress.close()
+
+    def _end_episode(self, episode_return: float, length: int, terminated: bool) -> tuple[float, int]:
+        self.episodes += 1
+        self.episode_log.write({"episode": self.episodes, "step": self.step, "return": episode_return,
+                                "length": length, "terminated": int(terminated)})
+        return episode_return, length
+
+    def _learning_rates(self) -> dict[str, float]:
+        optimizers = {"actor": getattr(self.agent, "actor_optimizer", None),
+                      "critic": getattr(self.agent, "critic_optimizer", None)}
+        return {f"train/{k}_lr": o.lr for k, o in optimizers.items() if o is not None}
+
+    def _evaluate(self, epoch: int) -> dict[str, float]:
+        evaluation = evaluate(self.agent, self.eval_env, self.config.eval_episodes, self.config.seed)
+        self.result.evaluations.append((self.step, evaluation))
+        if self.config.train and evaluation.mean > self.best_eval:
+            self.best_eval = evaluation.mean
+            self.save_checkpoint(checkpoint.BEST, epoch + 1)
+        tqdm.write(f"step {self.step}: eval {evaluation.summary()}")
+        row = {"eval/mean_return": evaluation.mean, "eval/std_return": evaluation.std,
+               "eval/mean_length": evaluation.mean_length}
+        if not self.config.train:
+            self._log({"epoch": epoch, "step": self.step, **row})
+        return row
+
+    def _log(self, row: dict[str, Any]) -> None:
+        self.result.history.append(row)
+        self.metrics.write(row)
+        if self.tensorboard:
+            self.tensorboard.write(row, self.step)
+
+
+def train(config: RunConfig, runs_root: Path = Path("runs"), name: str | None = None) -> TrainResult:
+    """Validate everything, then run. Errors before the loop leave no files behind."""
+    run_dir = new_run_dir(config, runs_root, name)
+    trainer = Trainer(config, run_dir)
+    return trainer.run()

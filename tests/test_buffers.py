@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+
+from arise.buffers import ReplayBuffer, range_normalize
+
+
+def fill(buffer: ReplayBuffer, count: int) -> None:
+    for i in range(count):
+        buffer.remember(np.full(3, i, np.float32), np.full(2, i / 100, np.float32), float(i),
+                        np.full(3, i + 1, np.float32), terminated=i % 7 == 0, truncated=i % 5 == 0)
+
+
+def test_ring_wraps_and_overwrites_oldest() -> None:
+    buffer = ReplayBuffer(capacity=10, obs_dim=3, act_dim=2, seed=0)
+    fill(buffer, 25)
+    assert len(buffer) == 10
+    assert buffer.position == 5
+    assert sorted(buffer.rewards.tolist()) == [float(i) for i in range(15, 25)]
+    assert buffer.rewards[4] == 24.0 and buffer.rewards[5] == 15.0
+
+
+def test_samples_are_whole_transitions_from_the_filled_part() -> None:
+    buffer = ReplayBuffer(capacity=100, obs_dim=3, act_dim=2, seed=0)
+    fill(buffer, 30)
+    batch = buffer.samples(30)
+    assert batch.obs.shape == (30, 3) and batch.actions.shape == (30, 2) and batch.rewards.shape == (30,)
+    assert set(batch.rewards.tolist()) <= set(range(30))
+    i = batch.rewards.astype(int)
+    np.testing.assert_array_equal(batch.obs[:, 0], i)
+    np.testing.assert_array_equal(batch.next_obs[:, 0], i + 1)
+    np.testing.assert_array_equal(batch.terminated, (i % 7 == 0).astype(np.float32))
+    np.testing.assert_array_equal(batch.truncated, (i % 5 == 0).astype(np.float32))
+
+
+def test_sampling_is_uniform_and_seeded() -> None:
+    a, b = ReplayBuffer(1000, 3, 2, seed=7), ReplayBuffer(1000, 3, 2, seed=7)
+    fill(a, 10)
+    fill(b, 10)
+    np.testing.assert_array_equal(a.samples(10).rewards, b.samples(10).rewards)  # same seed, same draws
+    draws = np.concatenate([a.samples(10).rewards for _ in range(2000)])
+    counts = np.bincount(draws.astype(int), minlength=10)
+    assert counts.min() > 1700 and counts.max() < 2300  # 2000 expected per slot
+
+
+def test_cannot_sample_more_than_stored() -> None:
+    buffer = ReplayBuffer(100, 3, 2, seed=0)
+    fill(buffer, 3)
+    with pytest.raises(ValueError, match="cannot sample 4"):
+        buffer.samples(4)
+
+
+def test_report_range_normalisation_maps_range_onto_unit_interval() -> None:
+    np.testing.assert_allclose(range_normalize(np.array([-5.0, 0.0, 5.0]), 10.0), [0.0, 0.5, 1.0])
+    x = np.array([0.3])
+    assert range_normalize(x, None) is x
+    buffer = ReplayBuffer(10, 3, 2, seed=0)
+    buffer.remember(np.array([-5.0, 0, 5]), np.array([-1.0, 1.0]), 1.0, np.array([5.0, 5, 5]), False,
+                    state_range=10.0, action_range=2.0)
+    np.testing.assert_allclose(buffer.obs[0], [0, 0.5, 1])
+    np.testing.assert_allclose(buffer.actions[0], [0, 1])
+    np.testing.assert_allclose(buffer.next_obs[0], [1, 1, 1])
+
+
+def test_state_dict_round_trip_continues_identically() -> None:
+    a = ReplayBuffer(20, 3, 2, seed=3)
+    fill(a, 27)
+    b = ReplayBuffer(20, 3, 2, seed=99)
+    b.load_state_dict(a.state_dict())
+    assert (len(b), b.position) == (len(a), a.position)
+    np.testing.assert_array_equal(a.samples(16).obs, b.samples(16).obs)

@@ -1,0 +1,119 @@
+"""Every bad input fails before training with one line on stderr, exit code 2, and no lost data."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from arise.cli import EXIT_USER_ERROR, main
+
+TINY = ["--set", "epochs=2", "--set", "steps=50", "--set", "warm_up=20", "--set", "batch_size=16",
+        "--set", "actor_layers=[16,16]", "--set", "critic_layers=[16,16]", "--set", "eval_episodes=1",
+        "--set", "plot=none"]
+
+
+def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
+    code = main(args)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def fails_cleanly(args: list[str], capsys, message: str) -> str:
+    code, _, err = run_cli(args, capsys)
+    assert code == EXIT_USER_ERROR
+    assert message in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    return err
+
+
+def test_misspelt_key(tmp_path, capsys) -> None:
+    fails_cleanly(["train", "--runs-dir", str(tmp_path), "--set", "tua=0.1"], capsys, "did you mean 'tau'")
+    assert not any(tmp_path.iterdir())
+
+
+def test_negative_tau(tmp_path, capsys) -> None:
+    fails_cleanly(["train", "--runs-dir", str(tmp_path), "--set", "tau=-1"], capsys, "tau: Input should be greater")
+
+
+def test_batch_bigger_than_buffer(tmp_path, capsys) -> None:
+    fails_cleanly(["train", "--runs-dir", str(tmp_path), "--set", "batch_size=64", "--set", "buffer_size=10"],
+                  capsys, "batch_size (64) is bigger than buffer_size (10)")
+
+
+def test_unknown_env_suggests_close_names(tmp_path, capsys) -> None:
+    fails_cleanly(["train", "--runs-dir", str(tmp_path), "--set", "env=pendulm", *TINY], capsys,
+                  "unknown environment 'pendulm'; did you mean 'pendulum'")
+    assert not any(tmp_path.iterdir())
+
+
+def test_non_json_config(tmp_path, capsys) -> None:
+    bad = tmp_path / "params.json"
+    bad.write_text("epochs: 10")
+    fails_cleanly(["train", str(bad)], capsys, "is not valid JSON")
+
+
+def test_missing_and_corrupt_checkpoints(tmp_path, capsys) -> None:
+    runs = str(tmp_path / "runs")
+    fails_cleanly(["train", "--runs-dir", runs, *TINY, "--set", "load_weights=true", "--set",
+                   f"weights_path={tmp_path / 'none.pt'}"], capsys, "not found")
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"\x00not a checkpoint" * 10)
+    fails_cleanly(["train", "--runs-dir", runs, *TINY, "--set", "load_weights=true", "--set",
+                   f"weights_path={corrupt}"], capsys, "is corrupt or not an arise checkpoint")
+    fails_cleanly(["evaluate", str(corrupt)], capsys, "is corrupt")
+    assert not (tmp_path / "runs").exists()
+
+
+def test_unavailable_gpu(tmp_path, capsys) -> None:
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA: the error cannot happen")
+    fails_cleanly(["train", "ddpg/report", "--runs-dir", str(tmp_path)], capsys, "use --set device=cpu")
+
+
+def test_existing_run_directory_is_never_touched(tmp_path, capsys) -> None:
+    run = tmp_path / "mine"
+    run.mkdir()
+    (run / "metrics.csv").write_text("precious\n")
+    fails_cleanly(["train", "--runs-dir", str(tmp_path), "--name", "mine", *TINY], capsys, "already exists")
+    assert (run / "metrics.csv").read_text() == "precious\n"
+    assert sorted(p.name for p in run.iterdir()) == ["metrics.csv"]
+
+
+def test_train_evaluate_and_reload(tmp_path, capsys) -> None:
+    code, out, _ = run_cli(["train", "--runs-dir", str(tmp_path), "--name", "a", *TINY], capsys)
+    assert code == 0 and "run saved in" in out
+    run = tmp_path / "a"
+    assert json.loads((run / "config.json").read_text())["epochs"] == 2
+    assert (run / "checkpoints" / "latest.pt").is_file() and (run / "checkpoints" / "best.pt").is_file()
+
+    code, out, _ = run_cli(["evaluate", str(run), "--episodes", "2"], capsys)
+    assert code == 0 and "return" in out and "± " in out and "over 2 episodes" in out
+
+    # the report's load_weights + train: false evaluates the saved agent without training it
+    code, out, _ = run_cli(["train", "--runs-dir", str(tmp_path), "--name", "b", *TINY, "--set", "train=false",
+                            "--set", "load_weights=true", "--set", f"weights_path={run}"], capsys)
+    assert code == 0
+    rows = (tmp_path / "b" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 2 and "eval/mean_return" in rows[0]
+
+
+def test_random_benchmark_writes_figures(tmp_path, capsys) -> None:
+    code, out, _ = run_cli(["random", "pendulum", "--episodes", "3", "--out", str(tmp_path)], capsys)
+    assert code == 0 and "best time alive 200 steps" in out
+    saved = json.loads((tmp_path / "random.json").read_text())
+    assert saved["episodes"] == 3 and len(saved["rewards"]) == 3 and saved["average_time_alive"] == 200
+    assert (tmp_path / "random.png").stat().st_size > 1000
+
+
+def test_help_and_envs(capsys) -> None:
+    code, out, _ = run_cli(["envs"], capsys)
+    assert code == 0 and "HumanoidBulletEnv-v0" in out and "Humanoid-v5" in out
+    code, out, _ = run_cli(["train", "--help-config"], capsys)
+    assert code == 0 and "noise_threshold" in out and "Epoch from which no noise" in out
+    for command in ("train", "evaluate", "random"):
+        with pytest.raises(SystemExit) as exit_info:
+            main([command, "--help"])
+        assert exit_info.value.code == 0
+    assert Path(capsys.readouterr().out).name  # printed something

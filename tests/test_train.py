@@ -1,0 +1,54 @@
+import numpy as np
+import pytest
+
+from arise.config import validate
+from arise.log import read_csv
+from arise.train import Trainer, train
+
+TINY = {"env": "pendulum", "epochs": 3, "steps": 100, "warm_up": 50, "batch_size": 32, "actor_layers": [16, 16],
+        "critic_layers": [16, 16], "eval_interval": 1, "eval_episodes": 1, "plot": "none", "seed": 5}
+
+
+def test_run_directory_holds_config_metrics_checkpoints_and_plots(tmp_path) -> None:
+    result = train(validate({**TINY, "plot": "all"}), tmp_path, "run")
+    run = tmp_path / "run"
+    for path in ("config.json", "metrics.csv", "episodes.csv", "checkpoints/latest.pt", "checkpoints/best.pt",
+                 "plots/learning_curve.png"):
+        assert (run / path).is_file(), path
+    assert any((run / "tb").iterdir())  # TensorBoard events
+    columns = read_csv(run / "metrics.csv")
+    assert columns["step"] == [100, 200, 300]
+    for key in ("train/critic_loss", "train/actor_loss", "train/q_mean", "time/sps", "eval/mean_return",
+                "rollout/episode_length", "rollout/reward_per_action", "rollout/average_reward"):
+        assert np.all(np.isfinite(columns[key])), key
+    # epochs are the report's 100-step episodes (reset: true): every epoch ends one episode
+    assert read_csv(run / "episodes.csv")["length"] == [100, 100, 100]
+    assert len(result.evaluations) == 3
+
+
+def test_same_seed_gives_identical_losses(tmp_path) -> None:
+    first = train(validate(TINY), tmp_path, "one").history
+    second = train(validate(TINY), tmp_path, "two").history
+    other = train(validate({**TINY, "seed": 6}), tmp_path, "three").history
+    losses = [[row["train/critic_loss"], row["train/actor_loss"]] for row in first]
+    assert losses == [[row["train/critic_loss"], row["train/actor_loss"]] for row in second]
+    assert losses != [[row["train/critic_loss"], row["train/actor_loss"]] for row in other]
+
+
+def test_updates_start_after_warm_up(tmp_path) -> None:
+    history = train(validate({**TINY, "warm_up": 150}), tmp_path, "w").history
+    assert "train/critic_loss" not in history[0]  # steps 1-100: all warm-up
+    assert "train/critic_loss" in history[1]
+
+
+def test_episodes_continue_across_epochs_without_reset(tmp_path) -> None:
+    train(validate({**TINY, "reset": False, "epochs": 5}), tmp_path, "r")
+    assert read_csv(tmp_path / "r" / "episodes.csv")["length"] == [200, 200]  # Pendulum's own time limit
+
+
+def test_reward_multiply_scales_stored_not_logged_rewards(tmp_path) -> None:
+    config = validate({**TINY, "reward_multiply": 0.1, "epochs": 1})
+    trainer = Trainer(config, tmp_path / "m")
+    trainer.run()
+    logged = read_csv(tmp_path / "m" / "episodes.csv")["return"][0]
+    assert trainer.memory.rewards[:100].sum() == pytest.approx(0.1 * logged, rel=1e-4)

@@ -6,6 +6,7 @@ Hidden blocks are Linear -> ReLU -> [BatchNorm] -> [Dropout], the order the repo
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -45,6 +46,39 @@ def final_init(layer: nn.Linear, generator: torch.Generator | None, bound: float
     nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
 
 
+# --- hand-derived backward passes for plain ReLU networks -------------------------------------
+# For small networks autograd's bookkeeping costs more than the arithmetic. Without batch norm or
+# dropout the chain rule is a few matrix products per layer, written out below and checked against
+# autograd in tests/test_nets.py. Networks with batch norm or dropout use autograd.
+
+
+def is_plain(module: nn.Module) -> bool:
+    """Only Linear and ReLU layers: the hand-derived backward passes apply."""
+    return all(isinstance(m, nn.Linear | nn.ReLU | nn.Sequential) for m in module.modules() if m is not module)
+
+
+def relu_stack_forward(layers: list[nn.Linear], x: torch.Tensor) -> list[torch.Tensor]:
+    """[x, relu(x W1' + b1), ...]: every layer's input and the last output, kept for backward."""
+    activations = [x]
+    for layer in layers:
+        x = torch.addmm(layer.bias, x, layer.weight.t()).relu_()
+        activations.append(x)
+    return activations
+
+
+def relu_stack_backward(layers: list[nn.Linear], activations: list[torch.Tensor], grad: torch.Tensor,
+                        weight_grads: list[torch.Tensor] | None) -> torch.Tensor:
+    """Back through ReLU layers: appends (dW, db) pairs to weight_grads (last layer first) when it
+    is given, and returns the gradient with respect to the stack's input."""
+    for layer, inputs, outputs in zip(reversed(layers), reversed(activations[:-1]), reversed(activations[1:]),
+                                      strict=True):
+        grad = torch.ops.aten.threshold_backward(grad, outputs, 0)  # ReLU': grad where output > 0
+        if weight_grads is not None:  # collected backwards: bias, weight, bias, weight, ...
+            weight_grads += [grad.sum(0), grad.t() @ inputs]
+        grad = grad @ layer.weight
+    return grad
+
+
 class DeterministicActor(nn.Module):
     """state -> hidden blocks -> tanh: an action in [-1, 1]^act_dim."""
 
@@ -58,6 +92,24 @@ class DeterministicActor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.out(self.body(obs)))
+
+    # Plain networks only (see is_plain): forward keeping activations, then the chain rule by hand.
+    def forward_traced(self, obs: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        activations = relu_stack_forward(self.hidden_linears, obs)
+        action = torch.addmm(self.out.bias, activations[-1], self.out.weight.t()).tanh_()
+        return action, [*activations, action]
+
+    def backward_traced(self, trace: list[torch.Tensor], grad_action: torch.Tensor) -> list[torch.Tensor]:
+        """Gradients of every parameter, in parameters() order, given dLoss/daction."""
+        *activations, action = trace
+        grad = grad_action * (1 - action * action)  # tanh'
+        grads = [grad.sum(0), grad.t() @ activations[-1]]
+        relu_stack_backward(self.hidden_linears, activations, grad @ self.out.weight, grads)
+        return grads[::-1]
+
+    @property
+    def hidden_linears(self) -> list[nn.Linear]:
+        return [m for m in self.body if isinstance(m, nn.Linear)]
 
 
 class LateActionCritic(nn.Module):
@@ -81,6 +133,34 @@ class LateActionCritic(nn.Module):
         """Q(s, a) with shape [B] (never [B, 1]: that broadcasts silently against [B] rewards)."""
         features = self.state_path(obs)
         return self.out(self.joint(torch.cat([features, action], dim=-1))).squeeze(-1)
+
+    # Plain networks only (see is_plain): forward keeping activations, then the chain rule by hand.
+    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        state_activations = relu_stack_forward(self.state_linears, obs)
+        joint_input = torch.cat([state_activations[-1], action], dim=-1)
+        joint_activations = relu_stack_forward([self.joint[0]], joint_input)
+        q = torch.addmm(self.out.bias, joint_activations[-1], self.out.weight.t()).squeeze(-1)
+        return q, [*state_activations, *joint_activations]
+
+    def backward_traced(self, trace: list[torch.Tensor], grad_q: torch.Tensor,
+                        weight_grads: bool = True) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """(dLoss/daction, parameter gradients in parameters() order) given dLoss/dQ of shape [B].
+        With weight_grads=False only the action gradient is computed (the actor's step, eq. 4)."""
+        state_activations, joint_activations = trace[:-2], trace[-2:]
+        grad = grad_q.unsqueeze(-1)
+        features = state_activations[-1].shape[-1]
+        joint = self.joint[0]
+        if not weight_grads:  # through the joint layer's action columns only
+            grad_joint = torch.ops.aten.threshold_backward(grad @ self.out.weight, joint_activations[-1], 0)
+            return grad_joint @ joint.weight[:, features:], []
+        grads = [grad.sum(0), grad.t() @ joint_activations[-1]]
+        grad_joint = relu_stack_backward([joint], joint_activations, grad @ self.out.weight, grads)
+        relu_stack_backward(self.state_linears, state_activations, grad_joint[:, :features], grads)
+        return grad_joint[:, features:], grads[::-1]
+
+    @property
+    def state_linears(self) -> list[nn.Linear]:
+        return [m for m in self.state_path if isinstance(m, nn.Linear)]
 
 
 def flatten_parameters(module: nn.Module) -> torch.Tensor:
@@ -114,7 +194,10 @@ class FlatAdam:
 
     def step(self, loss: torch.Tensor) -> None:
         """Differentiate `loss` with respect to these parameters only, then take an Adam step."""
-        grads = torch.autograd.grad(loss, self.params)
+        self.apply(torch.autograd.grad(loss, self.params))
+
+    def apply(self, grads: Sequence[torch.Tensor]) -> None:
+        """An Adam step with the given gradients, one per parameter in order."""
         flat_grad = torch.cat([g.reshape(-1) for g in grads])
         self.steps += 1
         torch._fused_adam_([self.flat], [flat_grad], [self.exp_avg], [self.exp_avg_sq], [], [self.steps],

@@ -27,6 +27,7 @@ from arise.envs import make_env, space_dims
 from arise.errors import CheckpointError, ConfigError
 from arise.evaluate import Evaluation, evaluate
 from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog
+from arise.runtime import configure
 
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 
@@ -87,8 +88,7 @@ class Trainer:
     def __init__(self, config: RunConfig, run_dir: Path) -> None:
         self.config = config
         self.device = check_device(config)
-        if config.threads:
-            torch.set_num_threads(config.threads)
+        configure(config.threads)
         seed_everything(config.seed)
         self.env = make_env(config.env)
         self.eval_env = make_env(config.env)

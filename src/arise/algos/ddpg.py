@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from arise.buffers import Batch, range_normalize
 from arise.config import RunConfig
-from arise.nets import DeterministicActor, FlatAdam, LateActionCritic, flatten_parameters, polyak_update
+from arise.nets import DeterministicActor, FlatAdam, LateActionCritic, flatten_parameters, is_plain, polyak_update
 from arise.noise import epsilon_at, lr_factor, make_noise, noise_scale
 
 ACTION_RANGE = 2.0  # actions live in [-1, 1] inside the algorithm
@@ -50,8 +50,8 @@ class DDPG:
         self.critic_optimizer = FlatAdam(list(self.critic.parameters()), self.critic.flat_parameters,
                                          lr=config.critic_learning_rate, weight_decay=config.critic_weight_decay)
         # Batch norm and dropout act differently in train and eval mode; plain MLPs need no switching.
-        self._mode_matters = any(isinstance(m, torch.nn.BatchNorm1d | torch.nn.Dropout)
-                                 for m in (*self.actor.modules(), *self.critic.modules()))
+        self._plain = is_plain(self.actor) and is_plain(self.critic)
+        self._mode_matters = not self._plain
 
         self.rng = np.random.default_rng(seed)
         self.noise = make_noise(config.noise_type, act_dim, sigma=config.sigma, theta=config.theta,
@@ -88,28 +88,53 @@ class DDPG:
         self.noise.reset()
 
     def update(self, batch: Batch) -> dict[str, float]:
-        obs, actions, rewards, next_obs, terminated = (
-            torch.from_numpy(x).to(self.device) for x in batch[:5])
+        obs, actions, rewards, next_obs, terminated = (self._tensor(x) for x in batch[:5])
         n = rewards.shape[0]
         if self._mode_matters:
             self.actor.train()
             self.critic.train()
 
         target = self.td_target(rewards, next_obs, terminated)
-        q = self.critic(obs, actions)
+        step = self._steps_by_hand if self._plain else self._steps_by_autograd
+        critic_loss, actor_loss, q = step(obs, actions, target)
         assert q.shape == target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
-        critic_loss = F.mse_loss(q, target)  # eq. 5, the mean over the batch
-        self.critic_optimizer.step(critic_loss)
-
-        # eq. 4: differentiated for the actor's weights only; the critic's weights get no gradient.
-        actor_loss = -self.critic(obs, range_normalize(self.actor(obs), self.action_range)).mean()
-        self.actor_optimizer.step(actor_loss)
 
         polyak_update(self.critic, self.critic_target, self.config.tau)
         polyak_update(self.actor, self.actor_target, self.config.tau)
-        critic_value, actor_value, q_mean = torch.stack(
-            [critic_loss.detach(), actor_loss.detach(), q.detach().mean()]).tolist()
+        critic_value, actor_value, q_mean = torch.stack([critic_loss, actor_loss, q.mean()]).tolist()
         return {"critic_loss": critic_value, "actor_loss": actor_value, "q_mean": q_mean}
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        tensor = torch.from_numpy(array)
+        return tensor if self.device.type == "cpu" else tensor.to(self.device)
+
+    def _steps_by_autograd(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        q = self.critic(obs, actions)
+        critic_loss = F.mse_loss(q, target)  # eq. 5, the mean over the batch
+        self.critic_optimizer.step(critic_loss)
+        # eq. 4: differentiated for the actor's weights only; the critic's weights get no gradient.
+        actor_loss = -self.critic(obs, range_normalize(self.actor(obs), self.action_range)).mean()
+        self.actor_optimizer.step(actor_loss)
+        return critic_loss.detach(), actor_loss.detach(), q.detach()
+
+    @torch.no_grad()
+    def _steps_by_hand(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The same two steps with the chain rule written out (plain networks: ~2x faster here)."""
+        n = obs.shape[0]
+        q, trace = self.critic.forward_traced(obs, actions)
+        error = q - target
+        _, critic_grads = self.critic.backward_traced(trace, error * (2.0 / n))  # d/dQ of eq. 5
+        self.critic_optimizer.apply(critic_grads)
+
+        action, actor_trace = self.actor.forward_traced(obs)
+        q_policy, trace = self.critic.forward_traced(obs, range_normalize(action, self.action_range))
+        grad_action, _ = self.critic.backward_traced(trace, torch.full_like(q_policy, -1.0 / n), weight_grads=False)
+        if self.action_range is not None:
+            grad_action = grad_action / self.action_range  # d/da of range_normalize
+        self.actor_optimizer.apply(self.actor.backward_traced(actor_trace, grad_action))  # eq. 4
+        return error.square().mean(), -q_policy.mean(), q
 
     @torch.no_grad()
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,36 @@
+"""Process-level settings that make small-tensor training fast on a CPU."""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import sys
+
+import torch
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+_HEAP_LIMIT = 64 << 20
+
+
+def keep_tensors_on_the_heap() -> bool:
+    """Serve allocations up to 64 MiB from glibc's heap instead of fresh mmap()s.
+
+    By default glibc maps every block over 128 KiB anew, and the kernel zero-fills its pages on first
+    touch: a 128x256 float activation then costs ~60 us to allocate, more than the matmul that fills
+    it (measured with torch.profiler: aten::empty_strided 63 us -> 3 us). Returns False where the C
+    library is not glibc.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.mallopt(_M_MMAP_THRESHOLD, _HEAP_LIMIT)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, _HEAP_LIMIT))
+    except (OSError, AttributeError):
+        return False
+
+
+def configure(threads: int) -> None:
+    """Called once per training run, before networks are built."""
+    keep_tensors_on_the_heap()
+    if threads:
+        torch.set_num_threads(threads)

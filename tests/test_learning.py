@@ -1,0 +1,18 @@
+"""Seeded learning tests: real environments, real thresholds. Marked slow; CI runs them too."""
+
+import pytest
+
+from arise.config import load
+from arise.train import train
+
+
+@pytest.mark.slow
+def test_ddpg_solves_pendulum_within_20k_steps(tmp_path) -> None:
+    config = load("ddpg/pendulum", ["plot=none", "seed=0"])
+    assert config.total_steps <= 20_000
+    result = train(config, tmp_path, "pendulum")
+    solved_at = next((step for step, e in result.evaluations if e.mean >= -200.0), None)
+    assert solved_at is not None, [round(e.mean) for _, e in result.evaluations]
+    assert solved_at <= 20_000
+    assert all(len(e.episodes) == 10 for _, e in result.evaluations)  # the mean over 10 episodes
+    assert result.evaluations[-1][1].mean >= -250.0  # and it stays solved

@@ -190,3 +190,8 @@ def test_checkpoint_round_trip_gives_identical_actions(tmp_path) -> None:
     np.testing.assert_array_equal(agent.act(obs, explore=False), restored.act(obs, explore=False))
     np.testing.assert_array_equal(agent.act(obs, explore=True), restored.act(obs, explore=True))  # noise too
     assert agent.update(random_batch(32, 9)) == restored.update(random_batch(32, 9))  # optimisers too
+
+
+def test_final_layer_init_can_follow_the_fan_in_rule() -> None:
+    actor = DeterministicActor(OBS, ACT, [64, 64], batch_norm=False, dropout=0.0, final_bound=None)
+    assert FINAL_LAYER_INIT < actor.out.weight.abs().max() <= 1 / np.sqrt(64)

@@ -1,4 +1,4 @@
-"""`arise train|evaluate|random|envs`: the command line.
+"""`arise train|evaluate|random|explore|render|envs`: the command line.
 
 User errors (AriseError) print one line and exit with code 2; `--debug` shows the traceback.
 """
@@ -29,13 +29,15 @@ def _train(args: argparse.Namespace) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> None:
+    from arise.bodies import EpisodeTracker, make_probe
     from arise.envs import make_env
     from arise.evaluate import evaluate, load_agent
 
     config, agent = load_agent(args.run, f"{args.checkpoint}.pt")
     env = make_env(config.env)
     try:
-        result = evaluate(agent, env, args.episodes, args.seed if args.seed is not None else config.seed)
+        result = evaluate(agent, env, args.episodes, args.seed if args.seed is not None else config.seed,
+                          EpisodeTracker(make_probe(env)))
     finally:
         env.close()
     print(f"{config.algorithm} on {config.env}: {result.summary()}")
@@ -49,6 +51,25 @@ def _random(args: argparse.Namespace) -> None:
     figure = save(result, out)
     print(result.summary())
     print(f"saved {out / 'random.json'} and {figure}")
+
+
+def _explore(args: argparse.Namespace) -> None:
+    from arise.random_policy import explore
+
+    out = Path(args.out) if args.out else Path("runs") / f"explore-{args.env}"
+    table, figure = explore(args.env, args.episodes, args.seed, out)
+    print(f"saved {table} and {figure}")
+
+
+def _render(args: argparse.Namespace) -> None:
+    from arise.evaluate import load_agent
+    from arise.video import record_episode
+
+    config, agent = load_agent(args.run, f"{args.checkpoint}.pt")
+    recording = record_episode(agent, config.env, Path(args.out), seed=args.seed if args.seed is not None
+                               else config.seed, fps=args.fps, max_steps=args.max_steps,
+                               frame_skip=args.frame_skip)
+    print(recording.summary())
 
 
 def _envs(args: argparse.Namespace) -> None:
@@ -90,6 +111,25 @@ def build_parser() -> argparse.ArgumentParser:
     rnd.add_argument("--seed", type=int, default=0)
     rnd.add_argument("--out", help="output directory (default: runs/random-ENV)")
     rnd.set_defaults(func=_random)
+
+    exp = sub.add_parser("explore", help="the report's fig. 1: observations under random actions",
+                         description="Box plot (PNG) and CSV of every observation dimension over N random episodes.")
+    exp.add_argument("env", help="short name (arise envs) or Gymnasium id")
+    exp.add_argument("--episodes", type=int, default=100)
+    exp.add_argument("--seed", type=int, default=0)
+    exp.add_argument("--out", help="output directory (default: runs/explore-ENV)")
+    exp.set_defaults(func=_explore)
+
+    ren = sub.add_parser("render", help="record a saved agent to a GIF or MP4, headless",
+                         description="One deterministic episode from a fresh env; prints its return and distance.")
+    ren.add_argument("run", help="run directory or checkpoint file")
+    ren.add_argument("--out", default="walk.gif", help="output file, .gif or .mp4 (default: walk.gif)")
+    ren.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
+    ren.add_argument("--seed", type=int)
+    ren.add_argument("--fps", type=int, default=30)
+    ren.add_argument("--max-steps", type=int, default=1000)
+    ren.add_argument("--frame-skip", type=int, default=1, help="keep every Nth frame (smaller files)")
+    ren.set_defaults(func=_render)
 
     envs = sub.add_parser("envs", help="list the bodies arise knows by name")
     envs.set_defaults(func=_envs)

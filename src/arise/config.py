@@ -70,6 +70,8 @@ class RunConfig(BaseModel):
     buffer_size: int = Field(1_000_000, ge=1, description="Replay memory capacity.")
     critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic "
                                        "(the paper uses 1e-2; the report none).")
+    final_layer_init: float | None = Field(3e-3, gt=0, description="Output layers start U(-b, b): the "
+                                           "paper's 3e-3; null uses the fan-in rule (PyTorch's default).")
     noise_type: Literal["ou", "gaussian"] = Field("ou", description="Exploration noise process.")
     noise_decay_form: Literal["power", "exponential"] = Field(
         "power", description="power: scale*noise_decay**epoch; exponential: scale*exp(-noise_decay"
@@ -93,6 +95,8 @@ class RunConfig(BaseModel):
     checkpoint_interval: int = Field(10, ge=1, description="Epochs between checkpoints.")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
+    max_nonfinite: int = Field(10, ge=0, description="NaN/inf observations or rewards tolerated (each "
+                               "dropped, the env reset) before the run stops.")
 
     @field_validator("actor_layers", "critic_layers")
     @classmethod

@@ -77,3 +77,22 @@ def make_env(name: str, render_mode: str | None = None) -> gym.Env:
 
 def space_dims(env: gym.Env) -> tuple[int, int]:
     return int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
+
+
+class NonFiniteGuard:
+    """Spots NaN/inf in an observation or reward before it reaches the replay memory (Roboschool
+    returned inf after a reset while rendering, §3.2.7); counts every occurrence."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def check(self, obs: np.ndarray, reward: float) -> str | None:
+        """The offending field ('observation' or 'reward'), or None when both are finite."""
+        if not np.isfinite(reward):
+            field = "reward"
+        elif not np.isfinite(obs).all():
+            field = f"observation (dims {np.flatnonzero(~np.isfinite(obs)).tolist()[:5]})"
+        else:
+            return None
+        self.count += 1
+        return field

@@ -15,3 +15,7 @@ class CheckpointError(AriseError):
 
 class EnvError(AriseError):
     """An environment cannot be found or built."""
+
+
+class SimulatorError(AriseError):
+    """A simulator keeps returning NaN or infinite values."""

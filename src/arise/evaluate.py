@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 
 from arise import checkpoint
 from arise.algos import Algorithm, make_algorithm
+from arise.bodies import EpisodeTracker
 from arise.config import RunConfig, validate
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use their own seeds, the same at every evaluation
@@ -19,6 +20,7 @@ class Episode:
     reward: float
     length: int
     terminated: bool  # ended by a fall rather than a time limit
+    metrics: dict[str, float] = field(default_factory=dict)  # the body's walking metrics (bodies.py)
 
 
 @dataclass(frozen=True)
@@ -41,25 +43,37 @@ class Evaluation:
     def mean_length(self) -> float:
         return float(np.mean([e.length for e in self.episodes]))
 
+    def mean_metric(self, name: str) -> float | None:
+        values = [e.metrics[name] for e in self.episodes if name in e.metrics]
+        return float(np.mean(values)) if values else None
+
     def summary(self) -> str:
-        return (f"return {self.mean:.1f} ± {self.std:.1f} over {len(self.episodes)} episodes "
-                f"(length {self.mean_length:.0f}, falls {sum(e.terminated for e in self.episodes)})")
+        text = (f"return {self.mean:.1f} ± {self.std:.1f} over {len(self.episodes)} episodes "
+                f"(length {self.mean_length:.0f}, falls {sum(e.terminated for e in self.episodes)}")
+        distance = self.mean_metric("distance")
+        return text + (f", distance {distance:.2f} m)" if distance is not None else ")")
 
 
-def run_episode(agent: Algorithm, env: gym.Env, seed: int, explore: bool = False) -> Episode:
+def run_episode(agent: Algorithm, env: gym.Env, seed: int, tracker: EpisodeTracker | None = None,
+                explore: bool = False) -> Episode:
+    tracker = tracker or EpisodeTracker(None)
     obs, _ = env.reset(seed=seed)
     agent.reset_noise()
+    tracker.start()
     total, length = 0.0, 0
     while True:
-        obs, reward, terminated, truncated, _ = env.step(agent.act(obs, explore=explore))
+        obs, reward, terminated, truncated, info = env.step(agent.act(obs, explore=explore))
         total += float(reward)
         length += 1
+        tracker.step(info)
         if terminated or truncated:
-            return Episode(total, length, bool(terminated))
+            return Episode(total, length, bool(terminated), tracker.finish())
 
 
-def evaluate(agent: Algorithm, env: gym.Env, episodes: int, seed: int) -> Evaluation:
-    return Evaluation([run_episode(agent, env, seed + EVAL_SEED_OFFSET + i) for i in range(episodes)])
+def evaluate(agent: Algorithm, env: gym.Env, episodes: int, seed: int,
+             tracker: EpisodeTracker | None = None) -> Evaluation:
+    """Deterministic episodes with fixed seeds; `tracker` (for env) adds the body's metrics."""
+    return Evaluation([run_episode(agent, env, seed + EVAL_SEED_OFFSET + i, tracker) for i in range(episodes)])
 
 
 def load_agent(path: str, which: str = "latest.pt") -> tuple[RunConfig, Algorithm]:

@@ -13,7 +13,7 @@ from typing import Any
 EPOCH_FIELDS = [
     "epoch", "step", "time/elapsed_s", "time/sps",
     "rollout/epoch_reward", "rollout/episode_reward", "rollout/average_reward", "rollout/episode_length",
-    "rollout/reward_per_action", "rollout/episodes", "rollout/noise_scale",
+    "rollout/reward_per_action", "rollout/episodes", "rollout/fell", "rollout/nonfinite", "rollout/noise_scale",
     "train/critic_loss", "train/actor_loss", "train/q_mean", "train/actor_lr", "train/critic_lr",
     "eval/mean_return", "eval/std_return", "eval/mean_length",
 ]
@@ -55,6 +55,10 @@ class TensorBoardLog:
         for key, value in row.items():
             if "/" in key and isinstance(value, int | float) and not math.isnan(value):
                 self.writer.add_scalar(key, value, step)
+
+    def histograms(self, tensors: dict[str, Any], step: int) -> None:
+        for name, values in tensors.items():
+            self.writer.add_histogram(name, values, step)
 
     def close(self) -> None:
         self.writer.close()

@@ -41,7 +41,12 @@ def fan_in_init(module: nn.Module, generator: torch.Generator | None) -> None:
             nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
 
 
-def final_init(layer: nn.Linear, generator: torch.Generator | None, bound: float = FINAL_LAYER_INIT) -> None:
+def final_init(layer: nn.Linear, generator: torch.Generator | None, bound: float | None = FINAL_LAYER_INIT) -> None:
+    """Output layers: U(-bound, bound) (the paper: 3e-3, so first Q values and actions are near 0);
+    bound None uses the fan-in rule of the hidden layers (PyTorch's and Stable-Baselines3's default)."""
+    if bound is None:
+        fan_in_init(layer, generator)
+        return
     nn.init.uniform_(layer.weight, -bound, bound, generator=generator)
     nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
 
@@ -83,12 +88,12 @@ class DeterministicActor(nn.Module):
     """state -> hidden blocks -> tanh: an action in [-1, 1]^act_dim."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], batch_norm: bool, dropout: float,
-                 generator: torch.Generator | None = None) -> None:
+                 generator: torch.Generator | None = None, final_bound: float | None = FINAL_LAYER_INIT) -> None:
         super().__init__()
         self.body = mlp(obs_dim, hidden, batch_norm, dropout)
         self.out = nn.Linear(hidden[-1], act_dim)
         fan_in_init(self.body, generator)
-        final_init(self.out, generator)
+        final_init(self.out, generator, final_bound)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.out(self.body(obs)))
@@ -118,7 +123,7 @@ class LateActionCritic(nn.Module):
     in the paper, only on the state layers before the action enters."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], batch_norm: bool, dropout: float,
-                 generator: torch.Generator | None = None) -> None:
+                 generator: torch.Generator | None = None, final_bound: float | None = FINAL_LAYER_INIT) -> None:
         super().__init__()
         if len(hidden) < 2:
             raise ValueError("the DDPG critic needs at least two hidden layers (action enters the last)")
@@ -127,7 +132,7 @@ class LateActionCritic(nn.Module):
         self.out = nn.Linear(hidden[-1], 1)
         fan_in_init(self.state_path, generator)
         fan_in_init(self.joint, generator)
-        final_init(self.out, generator)
+        final_init(self.out, generator, final_bound)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Q(s, a) with shape [B] (never [B, 1]: that broadcasts silently against [B] rewards)."""

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")  # headless: no display on servers or CI
 import matplotlib.pyplot as plt
@@ -56,5 +57,48 @@ def random_policy_figure(rewards: list[float], lengths: list[int], out: Path, ti
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def observation_figure(observations: np.ndarray, low: np.ndarray, high: np.ndarray, out: Path, title: str) -> Path:
+    """The report's fig. 1: a box per observation dimension, with the space's bounds where finite."""
+    dims = observations.shape[1]
+    fig, ax = plt.subplots(figsize=(max(8, dims * 0.28), 5))
+    ax.boxplot(observations, positions=range(dims), widths=0.6, showfliers=True,
+               flierprops={"markersize": 1.5, "alpha": 0.3})
+    finite = np.isfinite(low) & np.isfinite(high)
+    if finite.any():
+        ax.scatter(np.flatnonzero(finite), low[finite], marker="_", color="red", s=60, label="space bounds")
+        ax.scatter(np.flatnonzero(finite), high[finite], marker="_", color="red", s=60)
+        ax.legend(loc="upper right")
+    ax.set_xticks(range(0, dims, max(1, dims // 22)))
+    ax.set_xlabel("observation dimension")
+    ax.set_ylabel("value")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def weight_histograms(named_tensors: dict[str, np.ndarray], out: Path, title: str) -> Path:
+    """The report's fig. 13: a histogram of every layer's weights and biases."""
+    count = len(named_tensors)
+    cols = min(4, count)
+    rows = (count + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    for ax, (name, values) in zip(axes.flat, named_tensors.items(), strict=False):
+        ax.hist(values.reshape(-1), bins=50)
+        ax.set_title(name, fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[count:]:
+        ax.axis("off")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
     plt.close(fig)
     return out

@@ -21,10 +21,11 @@ from tqdm import tqdm
 
 from arise import checkpoint
 from arise.algos import Algorithm, make_algorithm
+from arise.bodies import EpisodeTracker, make_probe, metric_names
 from arise.buffers import ReplayBuffer
 from arise.config import RunConfig, dump
-from arise.envs import make_env, space_dims
-from arise.errors import CheckpointError, ConfigError
+from arise.envs import NonFiniteGuard, make_env, space_dims
+from arise.errors import CheckpointError, ConfigError, SimulatorError
 from arise.evaluate import Evaluation, evaluate
 from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog
 from arise.runtime import configure
@@ -61,6 +62,22 @@ def new_run_dir(config: RunConfig, runs_root: Path, name: str | None) -> Path:
         raise ConfigError(f"run directory '{run_dir}' already exists and is not empty; choose another "
                           "--name (nothing in it was touched)")
     return run_dir
+
+
+def mean_by_key(records: list[dict[str, float]]) -> dict[str, float]:
+    """Per-key mean over episode records (keys missing from some records average over the rest)."""
+    keys = {key for record in records for key in record}
+    return {key: float(np.mean([r[key] for r in records if key in r])) for key in keys}
+
+
+def network_tensors(agent: Algorithm) -> dict[str, np.ndarray]:
+    """Every layer's weights and biases, e.g. 'actor/body.0.weight' (for the report's fig. 13)."""
+    tensors = {}
+    for net in ("actor", "critic"):
+        for name, value in agent.state_dict().get(net, {}).items():
+            if name.endswith(("weight", "bias")):
+                tensors[f"{net}/{name}"] = value.detach().cpu().numpy()
+    return tensors
 
 
 def seed_everything(seed: int) -> None:
@@ -104,13 +121,19 @@ class Trainer:
         self.step = 0
         self.episodes = 0
         self.best_eval = float("-inf")
+        self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
+        self.tracker = EpisodeTracker(make_probe(self.env))
+        self.eval_tracker = EpisodeTracker(make_probe(self.eval_env))
+        self.guard = NonFiniteGuard()
 
     # --- run directory ---------------------------------------------------------------------------
     def _open_logs(self) -> None:
         (self.run_dir / "plots").mkdir(parents=True, exist_ok=True)
         dump(self.config, self.run_dir / "config.json")
-        self.metrics = CsvLog(self.run_dir / "metrics.csv", EPOCH_FIELDS)
-        self.episode_log = CsvLog(self.run_dir / "episodes.csv", EPISODE_FIELDS)
+        body = metric_names(self.tracker.probe)
+        self.metrics = CsvLog(self.run_dir / "metrics.csv", [*EPOCH_FIELDS, *(f"rollout/{m}" for m in body),
+                                                             *(f"eval/{m}" for m in body)])
+        self.episode_log = CsvLog(self.run_dir / "episodes.csv", [*EPISODE_FIELDS, *body])
         self.tensorboard = TensorBoardLog(self.run_dir / "tb") if self.config.plot in (
             "tensorboard", "tensorflow", "all") else None
 
@@ -139,73 +162,72 @@ class Trainer:
         finally:
             self._close_logs()
         if self.config.plot in ("matplotlib", "all") and self.result.history:
-            from arise.plots import learning_curve
+            from arise.plots import learning_curve, weight_histograms
 
-            learning_curve(self.run_dir / "metrics.csv", self.run_dir / "plots" / "learning_curve.png",
-                           title=f"{self.config.algorithm.upper()} on {self.config.env}")
+            title = f"{self.config.algorithm.upper()} on {self.config.env}"
+            learning_curve(self.run_dir / "metrics.csv", self.run_dir / "plots" / "learning_curve.png", title)
+            weight_histograms(network_tensors(self.agent), self.run_dir / "plots" / "weights.png",
+                              f"{title}: weights and biases after {self.step} steps")
         if self.config.render:
             from arise.video import record_episode
 
-            record_episode(self.agent, self.config.env, self.run_dir / "videos" / "final.gif",
-                           seed=self.config.seed)
+            recording = record_episode(self.agent, self.config.env, self.run_dir / "videos" / "final.gif",
+                                       seed=self.config.seed)
+            tqdm.write(f"video {recording.summary()}")
         return self.result
 
     def _train(self) -> None:
         c = self.config
-        recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
         start = time.perf_counter()
-        obs, _ = self.env.reset(seed=c.seed)
-        self.agent.reset_noise()
-        episode_return, episode_length = 0.0, 0
+        self._begin_episode(seed=c.seed)
         progress = tqdm(total=c.total_steps, unit="step", disable=None, dynamic_ncols=True)
         for epoch in range(c.epochs):
             self.agent.begin_epoch(epoch)
-            epoch_start, epoch_reward = time.perf_counter(), 0.0
+            epoch_start, epoch_reward, nonfinite = time.perf_counter(), 0.0, 0
             losses: dict[str, float] = {}
             updates = 0
-            finished: list[tuple[float, int]] = []
+            finished: list[dict[str, float]] = []
             for _ in range(c.steps):
                 if self.step < c.warm_up and c.random_warm_up:
                     action = self.env.action_space.sample().astype(np.float32)
                 else:
-                    action = self.agent.act(obs, explore=True)
-                next_obs, reward, terminated, truncated, _ = self.env.step(action)
-                reward = float(reward)
-                self.memory.remember(obs, action, reward * c.reward_multiply, next_obs, terminated, truncated,
-                                     state_range=c.state_range, action_range=c.action_range)
+                    action = self.agent.act(self.obs, explore=True)
+                next_obs, reward, terminated, truncated, info = self.env.step(action)
                 self.step += 1
+                if (field := self.guard.check(next_obs, reward)) is not None:
+                    nonfinite += 1
+                    self._on_nonfinite(field, epoch)
+                    self._begin_episode()  # the transition is dropped, the episode abandoned
+                    continue
+                reward = float(reward)
+                self.memory.remember(self.obs, action, reward * c.reward_multiply, next_obs, terminated, truncated,
+                                     state_range=c.state_range, action_range=c.action_range)
                 epoch_reward += reward
-                episode_return += reward
-                episode_length += 1
+                self.episode_return += reward
+                self.episode_length += 1
+                self.tracker.step(info)
                 if self.step >= c.warm_up and len(self.memory) >= c.batch_size:
                     for key, value in self.agent.update(self.memory.samples(c.batch_size)).items():
                         losses[key] = losses.get(key, 0.0) + value
                     updates += 1
                 if terminated or truncated:
-                    finished.append(self._end_episode(episode_return, episode_length, bool(terminated)))
-                    recent_returns.append(episode_return)
-                    obs, _ = self.env.reset()
-                    self.agent.reset_noise()
-                    episode_return, episode_length = 0.0, 0
+                    finished.append(self._end_episode(bool(terminated)))
+                    self._begin_episode()
                 else:
-                    obs = next_obs
-            if c.reset and episode_length > 0:  # the report's episodes end with the epoch
-                finished.append(self._end_episode(episode_return, episode_length, False))
-                recent_returns.append(episode_return)
-                obs, _ = self.env.reset()
-                self.agent.reset_noise()
-                episode_return, episode_length = 0.0, 0
+                    self.obs = next_obs
+            if c.reset and self.episode_length > 0:  # the report's episodes end with the epoch
+                finished.append(self._end_episode(terminated=False))
+                self._begin_episode()
 
             elapsed = time.perf_counter() - epoch_start
             row: dict[str, Any] = {
                 "epoch": epoch, "step": self.step, "time/elapsed_s": time.perf_counter() - start,
                 "time/sps": c.steps / elapsed if elapsed > 0 else float("nan"),
                 "rollout/epoch_reward": epoch_reward, "rollout/reward_per_action": epoch_reward / c.steps,
-                "rollout/episodes": len(finished),
-                "rollout/episode_reward": float(np.mean([r for r, _ in finished])) if finished else float("nan"),
-                "rollout/episode_length": float(np.mean([n for _, n in finished])) if finished else float("nan"),
-                "rollout/average_reward": float(np.mean(recent_returns)) if recent_returns else float("nan"),
+                "rollout/episodes": len(finished), "rollout/nonfinite": nonfinite,
+                "rollout/average_reward": float(np.mean(self.recent_returns)) if self.recent_returns else float("nan"),
                 "rollout/noise_scale": getattr(self.agent, "noise_scale", float("nan")),
+                **{f"rollout/{key}": value for key, value in mean_by_key(finished).items()},
                 **{f"train/{k}": v / updates for k, v in losses.items()},
                 **self._learning_rates(),
             }
@@ -220,11 +242,30 @@ class Trainer:
                 self.save_checkpoint(checkpoint.LATEST, epoch + 1)
         progress.close()
 
-    def _end_episode(self, episode_return: float, length: int, terminated: bool) -> tuple[float, int]:
+    def _begin_episode(self, seed: int | None = None) -> None:
+        self.obs, _ = self.env.reset(seed=seed)
+        self.agent.reset_noise()
+        self.episode_return, self.episode_length = 0.0, 0
+        self.tracker.start()
+
+    def _end_episode(self, terminated: bool) -> dict[str, float]:
         self.episodes += 1
-        self.episode_log.write({"episode": self.episodes, "step": self.step, "return": episode_return,
-                                "length": length, "terminated": int(terminated)})
-        return episode_return, length
+        self.recent_returns.append(self.episode_return)
+        record = {"episode_reward": self.episode_return, "episode_length": self.episode_length,
+                  "fell": float(terminated), **self.tracker.finish()}
+        self.episode_log.write({"episode": self.episodes, "step": self.step, "return": self.episode_return,
+                                "length": self.episode_length, "terminated": int(terminated), **record})
+        return record
+
+    def _on_nonfinite(self, field: str, epoch: int) -> None:
+        tqdm.write(f"warning: {self.config.env} returned a non-finite {field} at step {self.step}; "
+                   f"transition dropped, env reset ({self.guard.count}/{self.config.max_nonfinite} allowed)")
+        if self.guard.count > self.config.max_nonfinite:
+            self.save_checkpoint(checkpoint.LATEST, epoch)
+            raise SimulatorError(
+                f"{self.config.env} returned non-finite {field} values {self.guard.count} times (last at step "
+                f"{self.step}); the run stopped with its logs and checkpoint kept in {self.run_dir}; raise "
+                "max_nonfinite to tolerate more")
 
     def _learning_rates(self) -> dict[str, float]:
         optimizers = {"actor": getattr(self.agent, "actor_optimizer", None),
@@ -232,14 +273,18 @@ class Trainer:
         return {f"train/{k}_lr": o.lr for k, o in optimizers.items() if o is not None}
 
     def _evaluate(self, epoch: int) -> dict[str, float]:
-        evaluation = evaluate(self.agent, self.eval_env, self.config.eval_episodes, self.config.seed)
+        evaluation = evaluate(self.agent, self.eval_env, self.config.eval_episodes, self.config.seed,
+                              self.eval_tracker)
         self.result.evaluations.append((self.step, evaluation))
         if self.config.train and evaluation.mean > self.best_eval:
             self.best_eval = evaluation.mean
             self.save_checkpoint(checkpoint.BEST, epoch + 1)
         tqdm.write(f"step {self.step}: eval {evaluation.summary()}")
+        if self.tensorboard:
+            self.tensorboard.histograms(network_tensors(self.agent), self.step)
         row = {"eval/mean_return": evaluation.mean, "eval/std_return": evaluation.std,
-               "eval/mean_length": evaluation.mean_length}
+               "eval/mean_length": evaluation.mean_length,
+               **{f"eval/{k}": v for k, v in mean_by_key([e.metrics for e in evaluation.episodes]).items()}}
         if not self.config.train:
             self._log({"epoch": epoch, "step": self.step, **row})
         return row

@@ -1,38 +1,76 @@
-"""Headless recording of one deterministic episode, in an env built only for rendering."""
+"""Headless recording of one deterministic episode, in an env built only for rendering (never the
+training env: Roboschool returned inf after a reset while rendering, report §3.2.7)."""
 
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # MuJoCo renders off-screen through Mesa's EGL
 
-from PIL import Image
+import numpy as np
 
 from arise.algos import Algorithm
+from arise.bodies import EpisodeTracker, make_probe
 from arise.envs import make_env
+from arise.errors import AriseError
 from arise.evaluate import EVAL_SEED_OFFSET
+
+FORMATS = (".gif", ".mp4")
+
+
+@dataclass(frozen=True)
+class Recording:
+    path: Path
+    reward: float
+    length: int
+    fell: bool
+    metrics: dict[str, float]
+
+    def summary(self) -> str:
+        distance = self.metrics.get("distance")
+        return (f"{self.path}: return {self.reward:.1f} over {self.length} steps"
+                + (f", distance {distance:.2f} m" if distance is not None else "")
+                + (", fell" if self.fell else ""))
 
 
 def record_episode(agent: Algorithm, env_name: str, out: Path, seed: int, fps: int = 30,
-                   max_steps: int = 1000) -> tuple[float, int]:
-    """Write a GIF of one episode; returns (return, length)."""
+                   max_steps: int = 1000, frame_skip: int = 1) -> Recording:
+    """Write a GIF or MP4 (by suffix) of one deterministic episode from a fresh env."""
+    if out.suffix not in FORMATS:
+        raise AriseError(f"cannot write '{out}': use a {' or '.join(FORMATS)} file name")
     env = make_env(env_name, render_mode="rgb_array")
+    tracker = EpisodeTracker(make_probe(env))
     try:
         obs, _ = env.reset(seed=seed + EVAL_SEED_OFFSET)
         agent.reset_noise()
+        tracker.start()
         frames = [env.render()]
-        total, length = 0.0, 0
+        total, length, terminated = 0.0, 0, False
         for _ in range(max_steps):
-            obs, reward, terminated, truncated, _ = env.step(agent.act(obs, explore=False))
+            obs, reward, terminated, truncated, info = env.step(agent.act(obs, explore=False))
+            tracker.step(info)
             total += float(reward)
             length += 1
-            frames.append(env.render())
+            if length % frame_skip == 0:
+                frames.append(env.render())
             if terminated or truncated:
                 break
     finally:
         env.close()
+    write_frames([np.asarray(f) for f in frames if f is not None], out, fps)
+    return Recording(out, total, length, bool(terminated), tracker.finish())
+
+
+def write_frames(frames: list[np.ndarray], out: Path, fps: int) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
-    images = [Image.fromarray(frame) for frame in frames if frame is not None]
-    images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-    return total, length
+    if out.suffix == ".gif":
+        from PIL import Image  # Pillow comes with matplotlib
+
+        images = [Image.fromarray(frame) for frame in frames]
+        images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    else:
+        import imageio.v2 as imageio  # imageio-ffmpeg ships its own ffmpeg binary
+
+        imageio.mimwrite(out, frames, fps=fps, macro_block_size=1)

@@ -38,9 +38,9 @@ class DDPG:
 
         init = torch.Generator().manual_seed(seed)
         self.actor = DeterministicActor(obs_dim, act_dim, config.actor_layers, config.actor_batch_norm,
-                                        config.dropout, init).to(self.device)
+                                        config.dropout, init, config.final_layer_init).to(self.device)
         self.critic = LateActionCritic(obs_dim, act_dim, config.critic_layers, config.critic_batch_norm,
-                                       config.dropout, init).to(self.device)
+                                       config.dropout, init, config.final_layer_init).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).eval().requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).eval().requires_grad_(False)
         for net in (self.actor, self.critic, self.actor_target, self.critic_target):

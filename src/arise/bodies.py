@@ -1,0 +1,158 @@
+"""The report's walking metrics (§1.3), read from each simulator's own state.
+
+Per episode: centre-of-mass height above the floor (mean, min), forward distance and speed, the heading
+deviation (angle between the body's displacement and the +x axis it should follow), whether it fell,
+and the reward components the env reports (the humanoid's five of §2.1.3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+BULLET_REWARD_NAMES = ("alive", "progress", "electricity_cost", "joints_at_limit_cost", "feet_collision_cost")
+
+
+@dataclass(frozen=True)
+class Pose:
+    x: float
+    y: float
+    com_height: float  # centre of mass above the floor
+
+
+class BodyProbe(Protocol):
+    dt: float  # simulated seconds per env step
+    component_names: tuple[str, ...]
+
+    def pose(self) -> Pose: ...
+
+    def components(self, info: dict[str, Any]) -> tuple[float, ...]: ...
+
+
+class MujocoProbe:
+    """MuJoCo: the world body's subtree centre of mass is the whole robot's (the floor is massless)."""
+
+    def __init__(self, env: gym.Env, component_names: tuple[str, ...]) -> None:
+        self.data = env.unwrapped.data
+        self.dt = float(env.unwrapped.dt)
+        self.component_names = component_names
+
+    def pose(self) -> Pose:
+        x, y, z = self.data.subtree_com[0]
+        return Pose(float(x), float(y), float(z))
+
+    def components(self, info: dict[str, Any]) -> tuple[float, ...]:
+        return tuple(float(info.get(f"reward_{name}", 0.0)) for name in self.component_names)
+
+
+class BulletProbe:
+    """PyBullet: mass-weighted mean of the base's and every link's centre of mass."""
+
+    component_names = BULLET_REWARD_NAMES
+
+    def __init__(self, env: gym.Env) -> None:
+        self.env = env.unwrapped
+        self.dt = float(self.env.scene.dt)
+        self._masses: np.ndarray | None = None
+
+    def _robot(self) -> tuple[Any, int, list[int]]:
+        body = self.env.robot.robot_body
+        client, robot = self.env._p, body.bodies[body.bodyIndex]
+        return client, robot, list(range(client.getNumJoints(robot)))
+
+    def pose(self) -> Pose:
+        client, robot, links = self._robot()
+        if self._masses is None:  # masses never change; the robot exists only after the first reset
+            self._masses = np.array([client.getDynamicsInfo(robot, i)[0] for i in [-1, *links]])
+        positions = [client.getBasePositionAndOrientation(robot)[0]]
+        positions += [state[0] for state in client.getLinkStates(robot, links, computeForwardKinematics=1)]
+        com = self._masses @ np.asarray(positions) / self._masses.sum()
+        return Pose(float(com[0]), float(com[1]), float(com[2]))
+
+    def components(self, info: dict[str, Any]) -> tuple[float, ...]:
+        return tuple(float(r) for r in self.env.rewards)
+
+
+class Box2DWalkerProbe:
+    """BipedalWalker: the hull's position; its height is measured above the terrain under it."""
+
+    component_names: tuple[str, ...] = ()
+
+    def __init__(self, env: gym.Env) -> None:
+        self.env = env.unwrapped
+        self.dt = 1.0 / 50  # the env's FPS
+
+    def pose(self) -> Pose:
+        x, y = self.env.hull.position
+        ground = float(np.interp(x, self.env.terrain_x, self.env.terrain_y))
+        return Pose(float(x), 0.0, float(y) - ground)
+
+    def components(self, info: dict[str, Any]) -> tuple[float, ...]:
+        return ()
+
+
+MUJOCO_COMPONENTS = {
+    "Humanoid": ("survive", "forward", "ctrl", "contact"),
+    "Walker2d": ("survive", "forward", "ctrl"),
+    "InvertedPendulum": (),
+}
+
+
+def make_probe(env: gym.Env) -> BodyProbe | None:
+    """The probe for this env's body, or None for bodies without one (Pendulum)."""
+    unwrapped = env.unwrapped
+    name = type(unwrapped).__name__
+    if hasattr(unwrapped, "robot") and hasattr(unwrapped, "_p"):
+        return BulletProbe(env)
+    if hasattr(unwrapped, "data") and hasattr(unwrapped.data, "subtree_com"):
+        prefix = next((k for k in MUJOCO_COMPONENTS if name.startswith(k)), None)
+        return MujocoProbe(env, MUJOCO_COMPONENTS.get(prefix, ()) if prefix else ())
+    if hasattr(unwrapped, "hull") and hasattr(unwrapped, "terrain_x"):
+        return Box2DWalkerProbe(env)
+    return None
+
+
+def metric_names(probe: BodyProbe | None) -> list[str]:
+    if probe is None:
+        return []
+    return ["com_height_mean", "com_height_min", "distance", "speed", "heading_deviation_deg",
+            *(f"reward_{name}" for name in probe.component_names)]
+
+
+class EpisodeTracker:
+    """Accumulates one episode's body metrics; `start` after every reset, `step` after every step."""
+
+    def __init__(self, probe: BodyProbe | None) -> None:
+        self.probe = probe
+        self.start_pose: Pose | None = None
+
+    def start(self) -> None:
+        if self.probe is None:
+            return
+        self.start_pose = self.last_pose = self.probe.pose()
+        self.steps, self.height_sum, self.height_min = 0, 0.0, math.inf
+        self.component_sums = np.zeros(len(self.probe.component_names))
+
+    def step(self, info: dict[str, Any]) -> None:
+        if self.probe is None:
+            return
+        pose = self.last_pose = self.probe.pose()
+        self.steps += 1
+        self.height_sum += pose.com_height
+        self.height_min = min(self.height_min, pose.com_height)
+        self.component_sums += self.probe.components(info)
+
+    def finish(self) -> dict[str, float]:
+        if self.probe is None or self.start_pose is None or self.steps == 0:
+            return {}
+        dx, dy = self.last_pose.x - self.start_pose.x, self.last_pose.y - self.start_pose.y
+        heading = math.degrees(math.atan2(dy, dx)) if math.hypot(dx, dy) > 1e-6 else 0.0
+        metrics = {"com_height_mean": self.height_sum / self.steps, "com_height_min": self.height_min,
+                   "distance": dx, "speed": dx / (self.steps * self.probe.dt), "heading_deviation_deg": heading}
+        metrics.update({f"reward_{n}": float(v) for n, v in zip(self.probe.component_names, self.component_sums,
+                                                                 strict=True)})
+        return metrics

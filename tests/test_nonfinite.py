@@ -1,0 +1,61 @@
+"""The NaN/inf guard: bad transitions never reach the memory, and a persistent fault stops the run cleanly."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from arise.cli import EXIT_USER_ERROR, main
+from arise.config import validate
+from arise.errors import SimulatorError
+from arise.log import read_csv
+from arise.train import Trainer
+
+FAULTY_ID = "arise-test/FaultyPendulum-v0"
+
+
+class InjectNonFinite(gym.Wrapper):
+    """A real Pendulum whose every `period`-th step reports NaN in the observation or inf as reward."""
+
+    def __init__(self, env: gym.Env, period: int) -> None:
+        super().__init__(env)
+        self.period, self.calls = period, 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.calls += 1
+        if self.calls % self.period == 0:
+            if (self.calls // self.period) % 2:
+                obs = obs.copy()
+                obs[1] = np.nan
+            else:
+                reward = np.inf
+        return obs, reward, terminated, truncated, info
+
+
+if FAULTY_ID not in gym.registry:
+    gym.register(FAULTY_ID, entry_point=lambda period=40, render_mode=None: InjectNonFinite(
+        gym.make("Pendulum-v1", render_mode=render_mode), period))
+
+TINY = {"env": FAULTY_ID, "epochs": 3, "steps": 100, "warm_up": 50, "batch_size": 16, "actor_layers": [8, 8],
+        "critic_layers": [8, 8], "eval_episodes": 1, "plot": "none"}
+
+
+def test_nonfinite_transitions_are_dropped_and_counted(tmp_path) -> None:
+    trainer = Trainer(validate({**TINY, "max_nonfinite": 100}), tmp_path / "run")
+    trainer.run()
+    stored = len(trainer.memory)
+    assert stored == 300 - 7  # 300 steps, every 40th dropped
+    for array in (trainer.memory.obs, trainer.memory.next_obs, trainer.memory.rewards):
+        assert np.all(np.isfinite(array[:stored]))
+    assert sum(read_csv(tmp_path / "run" / "metrics.csv")["rollout/nonfinite"]) == 7
+
+
+def test_a_persistent_fault_stops_the_run_and_keeps_its_data(tmp_path, capsys) -> None:
+    with pytest.raises(SimulatorError, match=r"non-finite .* 3 times .* raise max_nonfinite"):
+        Trainer(validate({**TINY, "max_nonfinite": 2}), tmp_path / "run").run()
+    assert (tmp_path / "run" / "checkpoints" / "latest.pt").is_file()
+    assert (tmp_path / "run" / "config.json").is_file()
+    code = main(["train", "--runs-dir", str(tmp_path), "--name", "cli", "--set", f"env={FAULTY_ID}",
+                 "--set", "max_nonfinite=0", "--set", "epochs=1", "--set", "plot=none"])
+    assert code == EXIT_USER_ERROR
+    assert "returned non-finite" in capsys.readouterr().err

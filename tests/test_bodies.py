@@ -140,3 +140,10 @@ def test_unknown_env_lists_close_matches() -> None:
         resolve("humanoid-mujoko")
     assert resolve("Hopper-v5") == "Hopper-v5"  # any registered Gymnasium id works
     assert "HumanoidBulletEnv-v0" in gym.registry
+
+
+@pytest.mark.parametrize("name", ["humanoid", "humanoid-mujoco", "walker2d", "bipedal", "inverted-pendulum"])
+def test_probe_is_known_before_the_first_reset(name: str) -> None:
+    env = make_env(name)  # training logs choose their columns before any reset
+    assert make_probe(env) is not None
+    env.close()

@@ -54,9 +54,12 @@ class BulletProbe:
 
     component_names = BULLET_REWARD_NAMES
 
+    @property
+    def dt(self) -> float:
+        return float(self.env.scene.dt)  # the scene exists from the first reset on
+
     def __init__(self, env: gym.Env) -> None:
         self.env = env.unwrapped
-        self.dt = float(self.env.scene.dt)
         self._masses: np.ndarray | None = None
 
     def _robot(self) -> tuple[Any, int, list[int]]:
@@ -103,15 +106,16 @@ MUJOCO_COMPONENTS = {
 
 
 def make_probe(env: gym.Env) -> BodyProbe | None:
-    """The probe for this env's body, or None for bodies without one (Pendulum)."""
+    """The probe for this env's body, or None for bodies without one (Pendulum). Decided from the
+    env's class, since PyBullet and Box2D build their bodies only at the first reset."""
     unwrapped = env.unwrapped
-    name = type(unwrapped).__name__
-    if hasattr(unwrapped, "robot") and hasattr(unwrapped, "_p"):
+    cls = type(unwrapped)
+    if cls.__module__.startswith("pybullet_envs") and hasattr(unwrapped, "robot"):
         return BulletProbe(env)
     if hasattr(unwrapped, "data") and hasattr(unwrapped.data, "subtree_com"):
-        prefix = next((k for k in MUJOCO_COMPONENTS if name.startswith(k)), None)
-        return MujocoProbe(env, MUJOCO_COMPONENTS.get(prefix, ()) if prefix else ())
-    if hasattr(unwrapped, "hull") and hasattr(unwrapped, "terrain_x"):
+        prefix = next((k for k in MUJOCO_COMPONENTS if cls.__name__.startswith(k)), None)
+        return MujocoProbe(env, MUJOCO_COMPONENTS[prefix] if prefix else ())
+    if cls.__name__.startswith("BipedalWalker"):
         return Box2DWalkerProbe(env)
     return None
 

@@ -117,3 +117,23 @@ def test_help_and_envs(capsys) -> None:
             main([command, "--help"])
         assert exit_info.value.code == 0
     assert Path(capsys.readouterr().out).name  # printed something
+
+
+def test_render_writes_gif_and_mp4_from_a_fresh_env(tmp_path, capsys) -> None:
+    assert run_cli(["train", "--runs-dir", str(tmp_path), "--name", "r", *TINY], capsys)[0] == 0
+    for suffix in (".gif", ".mp4"):
+        out = tmp_path / f"walk{suffix}"
+        code, printed, _ = run_cli(["render", str(tmp_path / "r"), "--out", str(out), "--max-steps", "30"], capsys)
+        assert code == 0 and "return" in printed and "over 30 steps" in printed
+        assert out.stat().st_size > 1000
+    fails_cleanly(["render", str(tmp_path / "r"), "--out", str(tmp_path / "walk.avi")], capsys, "use a .gif or .mp4")
+
+
+def test_explore_writes_observation_distribution(tmp_path, capsys) -> None:
+    code, out, _ = run_cli(["explore", "pendulum", "--episodes", "2", "--out", str(tmp_path)], capsys)
+    assert code == 0 and "observations.png" in out
+    rows = (tmp_path / "observations.csv").read_text().splitlines()
+    assert rows[0].startswith("dim,min,q1,median") and len(rows) == 1 + 3  # Pendulum: 3 observations
+    cos_row = rows[1].split(",")
+    assert -1.0 <= float(cos_row[1]) and float(cos_row[5]) <= 1.0  # cos(theta) stays in its bounds
+    assert (tmp_path / "observations.png").stat().st_size > 1000

@@ -83,3 +83,17 @@ def test_resolved_config_round_trips_through_json(tmp_path) -> None:
     config = load("ddpg/pendulum", ["lr_decay_milestones=[100, 300]"])
     dump(config, tmp_path / "config.json")
     assert validate(json.loads((tmp_path / "config.json").read_text())) == config
+
+
+def test_every_body_has_a_valid_ddpg_preset() -> None:
+    from arise.config import preset_names
+    from arise.envs import REGISTRY
+
+    names = preset_names()
+    for body in REGISTRY:
+        assert f"ddpg/{body}" in names
+        config = load(f"ddpg/{body}")
+        assert config.env == body and config.description
+    humanoid = read_json("ddpg/humanoid")
+    same = [k for k in TABLE_1 if k not in ("device", "plot")]  # runs on the CPU, writes every plot
+    assert {k: humanoid[k] for k in same} == {k: TABLE_1[k] for k in same}

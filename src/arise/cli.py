@@ -73,10 +73,20 @@ def _render(args: argparse.Namespace) -> None:
 
 
 def _envs(args: argparse.Namespace) -> None:
-    from arise.envs import REGISTRY
+    from arise.envs import REGISTRY, make_env, space_dims
 
+    print(f"{'name':18} {'Gymnasium id':22} {'obs':>4} {'act':>4}  preset / description")
     for name, body in REGISTRY.items():
-        print(f"{name:18} {body.env_id:22} {body.description}")
+        try:
+            env = make_env(name)
+            obs, act = (str(d) for d in space_dims(env))
+            env.close()
+        except AriseError as error:  # a missing simulator: say so, list the rest
+            obs, act = "?", "?"
+            body_text = str(error)
+        else:
+            body_text = body.description
+        print(f"{name:18} {body.env_id:22} {obs:>4} {act:>4}  ddpg/{name}: {body_text}")
 
 
 def build_parser() -> argparse.ArgumentParser:

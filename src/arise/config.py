@@ -64,6 +64,7 @@ class RunConfig(BaseModel):
     theta: float = Field(0.15, ge=0, description="OU mean reversion rate.")
 
     # --- beyond Table 1 ------------------------------------------------------------------------
+    description: str = Field("", description="Free text: where a preset's values come from.")
     env: str = Field("humanoid", description="Short name (see `arise envs`) or any Gymnasium id.")
     seed: int = Field(0, ge=0, description="Seeds every random source of the run.")
     algorithm: Literal["ddpg"] = Field("ddpg", description="Learning algorithm.")

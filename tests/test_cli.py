@@ -135,5 +135,5 @@ def test_explore_writes_observation_distribution(tmp_path, capsys) -> None:
     rows = (tmp_path / "observations.csv").read_text().splitlines()
     assert rows[0].startswith("dim,min,q1,median") and len(rows) == 1 + 3  # Pendulum: 3 observations
     cos_row = rows[1].split(",")
-    assert -1.0 <= float(cos_row[1]) and float(cos_row[5]) <= 1.0  # cos(theta) stays in its bounds
+    assert float(cos_row[1]) >= -1.0 and float(cos_row[5]) <= 1.0  # cos(theta) stays in its bounds
     assert (tmp_path / "observations.png").stat().st_size > 1000

@@ -114,21 +114,18 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, help="evaluation seed (default: the run's)")
     ev.set_defaults(func=_evaluate)
 
-    rnd = sub.add_parser("random", help="the report's random-policy benchmark",
-                         description="Best and average time alive and average reward of uniform random actions.")
-    rnd.add_argument("env", help="short name (arise envs) or Gymnasium id")
-    rnd.add_argument("--episodes", type=int, default=500, help="episodes (default: 500, as the report)")
-    rnd.add_argument("--seed", type=int, default=0)
-    rnd.add_argument("--out", help="output directory (default: runs/random-ENV)")
-    rnd.set_defaults(func=_random)
-
-    exp = sub.add_parser("explore", help="the report's fig. 1: observations under random actions",
-                         description="Box plot (PNG) and CSV of every observation dimension over N random episodes.")
-    exp.add_argument("env", help="short name (arise envs) or Gymnasium id")
-    exp.add_argument("--episodes", type=int, default=100)
-    exp.add_argument("--seed", type=int, default=0)
-    exp.add_argument("--out", help="output directory (default: runs/explore-ENV)")
-    exp.set_defaults(func=_explore)
+    for name, func, episodes, help_text, description in (
+        ("random", _random, 500, "the report's random-policy benchmark (fig. 4)",
+         "Best and average time alive and average reward of uniform random actions."),
+        ("explore", _explore, 100, "the report's fig. 1: observations under random actions",
+         "Box plot (PNG) and CSV of every observation dimension over N random episodes."),
+    ):
+        random_actions = sub.add_parser(name, help=help_text, description=description)
+        random_actions.add_argument("env", help="short name (arise envs) or Gymnasium id")
+        random_actions.add_argument("--episodes", type=int, default=episodes, help=f"default: {episodes}")
+        random_actions.add_argument("--seed", type=int, default=0)
+        random_actions.add_argument("--out", help=f"output directory (default: runs/{name}-ENV)")
+        random_actions.set_defaults(func=func)
 
     ren = sub.add_parser("render", help="record a saved agent to a GIF or MP4, headless",
                          description="One deterministic episode from a fresh env; prints its return and distance.")

@@ -21,6 +21,14 @@ CURVE_PANELS = [
 ]
 
 
+def _save(fig: plt.Figure, out: Path, dpi: int) -> Path:
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
 def _finite(xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]:
     pairs = [(x, y) for x, y in zip(xs, ys, strict=True) if not math.isnan(y)]
     return [p[0] for p in pairs], [p[1] for p in pairs]
@@ -37,11 +45,7 @@ def learning_curve(metrics_csv: Path, out: Path, title: str) -> Path:
     for ax in axes[1]:
         ax.set_xlabel("environment steps")
     fig.suptitle(title)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out, dpi=100)
 
 
 def random_policy_figure(rewards: list[float], lengths: list[int], out: Path, title: str) -> Path:
@@ -54,11 +58,7 @@ def random_policy_figure(rewards: list[float], lengths: list[int], out: Path, ti
     bottom.set_ylabel("steps alive")
     bottom.set_xlabel("episode")
     fig.suptitle(title)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out, dpi=100)
 
 
 def observation_figure(observations: np.ndarray, low: np.ndarray, high: np.ndarray, out: Path, title: str) -> Path:
@@ -78,11 +78,7 @@ def observation_figure(observations: np.ndarray, low: np.ndarray, high: np.ndarr
     ax.set_ylabel("value")
     ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out, dpi=100)
 
 
 def weight_histograms(named_tensors: dict[str, np.ndarray], out: Path, title: str) -> Path:
@@ -98,8 +94,4 @@ def weight_histograms(named_tensors: dict[str, np.ndarray], out: Path, title: st
     for ax in list(axes.flat)[count:]:
         ax.axis("off")
     fig.suptitle(title)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return _save(fig, out, dpi=90)

@@ -147,3 +147,11 @@ def test_probe_is_known_before_the_first_reset(name: str) -> None:
     env = make_env(name)  # training logs choose their columns before any reset
     assert make_probe(env) is not None
     env.close()
+
+
+def test_a_missing_simulator_names_the_package_to_install(monkeypatch) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pybullet_envs_gymnasium", None)  # as if it were not installed
+    with pytest.raises(EnvError, match="pip install pybullet pybullet-envs-gymnasium"):
+        resolve("humanoid")

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
+import torch
 
 ArrayT = TypeVar("ArrayT")
 
@@ -66,18 +67,19 @@ class ReplayBuffer:
         return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx],
                      self.terminated[idx], self.truncated[idx])
 
+    ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
+
     def state_dict(self) -> dict[str, Any]:
+        """Tensors (not numpy arrays) so that checkpoints load with torch's weights_only=True."""
         n = self.size
-        return {"obs": self.obs[:n].copy(), "actions": self.actions[:n].copy(),
-                "rewards": self.rewards[:n].copy(), "next_obs": self.next_obs[:n].copy(),
-                "terminated": self.terminated[:n].copy(), "truncated": self.truncated[:n].copy(),
-                "position": self.position, "size": n, "rng": self.rng.bit_generator.state}
+        state: dict[str, Any] = {name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in self.ARRAYS}
+        return {**state, "position": self.position, "size": n, "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         n = state["size"]
         if n > self.capacity:
             raise ValueError(f"saved memory holds {n} transitions, more than capacity {self.capacity}")
-        for name in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated"):
-            getattr(self, name)[:n] = state[name]
+        for name in self.ARRAYS:
+            getattr(self, name)[:n] = np.asarray(state[name])
         self.position, self.size = state["position"] % self.capacity, n
         self.rng.bit_generator.state = state["rng"]

@@ -20,10 +20,14 @@ def _train(args: argparse.Namespace) -> None:
     if args.help_config:
         print(cfg.describe())
         return
-    config = cfg.load(args.config, args.set)
-    from arise.train import train
+    from arise.train import resume, train
 
-    result = train(config, Path(args.runs_dir), args.name)
+    if args.resume:
+        if args.config:
+            raise AriseError("--resume takes its config from the run directory: drop CONFIG")
+        result = resume(Path(args.resume), args.set)
+    else:
+        result = train(cfg.load(args.config, args.set), Path(args.runs_dir), args.name)
     final = result.evaluations[-1][1] if result.evaluations else None
     print(f"run saved in {result.run_dir}" + (f"; final {final.summary()}" if final else ""))
 
@@ -103,6 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--name", help="run directory name (default: env-algo-seed-time)")
     train.add_argument("--runs-dir", default="runs", help="where run directories go (default: runs)")
     train.add_argument("--help-config", action="store_true", help="list every config key and exit")
+    train.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its latest checkpoint "
+                       "(--set may change epochs, logging and checkpointing, not learning)")
     train.set_defaults(func=_train)
 
     ev = sub.add_parser("evaluate", help="evaluate a saved agent deterministically",

@@ -94,6 +94,8 @@ class RunConfig(BaseModel):
     eval_interval: int = Field(10, ge=0, description="Epochs between evaluations (0: only at the end).")
     eval_episodes: int = Field(10, ge=1, description="Deterministic episodes per evaluation.")
     checkpoint_interval: int = Field(10, ge=1, description="Epochs between checkpoints.")
+    save_buffer: bool = Field(False, description="Store the replay memory in checkpoints, so that "
+                              "--resume continues exactly (large: obs_dim x buffer size).")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
     max_nonfinite: int = Field(10, ge=0, description="NaN/inf observations or rewards tolerated (each "

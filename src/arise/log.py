@@ -64,6 +64,22 @@ class TensorBoardLog:
         self.writer.close()
 
 
+def truncate_csv(path: Path, column: str, last: float) -> None:
+    """Drop rows whose `column` exceeds `last` (what a run logged after its last checkpoint)."""
+    if not path.exists():
+        return
+    with path.open(newline="") as handle:
+        rows = list(csv.reader(handle))
+    if not rows:
+        return
+    index = rows[0].index(column)
+    kept = [rows[0]] + [r for r in rows[1:] if float(r[index]) <= last]
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as handle:
+        csv.writer(handle).writerows(kept)
+    tmp.replace(path)
+
+
 def read_csv(path: Path) -> dict[str, list[float]]:
     """Columns of a metrics CSV as float lists (NaN where a cell is empty)."""
     with path.open(newline="") as handle:

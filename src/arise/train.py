@@ -23,14 +23,16 @@ from arise import checkpoint
 from arise.algos import Algorithm, make_algorithm
 from arise.bodies import EpisodeTracker, make_probe, metric_names
 from arise.buffers import ReplayBuffer
-from arise.config import RunConfig, dump
+from arise.config import RunConfig, dump, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
 from arise.errors import CheckpointError, ConfigError, SimulatorError
 from arise.evaluate import Evaluation, evaluate
-from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog
+from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog, truncate_csv
 from arise.runtime import configure
 
 AVERAGE_WINDOW = 100  # episodes in the running average reward
+RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
+                     "save_buffer", "description"}
 
 
 @dataclass
@@ -125,11 +127,15 @@ class Trainer:
         self.tracker = EpisodeTracker(make_probe(self.env))
         self.eval_tracker = EpisodeTracker(make_probe(self.eval_env))
         self.guard = NonFiniteGuard()
+        self.started, self.elapsed_before = time.perf_counter(), 0.0
 
     # --- run directory ---------------------------------------------------------------------------
-    def _open_logs(self) -> None:
+    def _open_logs(self, resumed: bool) -> None:
         (self.run_dir / "plots").mkdir(parents=True, exist_ok=True)
         dump(self.config, self.run_dir / "config.json")
+        if resumed:  # rows written after the checkpoint will be written again
+            truncate_csv(self.run_dir / "metrics.csv", "step", self.step)
+            truncate_csv(self.run_dir / "episodes.csv", "step", self.step)
         body = metric_names(self.tracker.probe)
         self.metrics = CsvLog(self.run_dir / "metrics.csv", [*EPOCH_FIELDS, *(f"rollout/{m}" for m in body),
                                                              *(f"eval/{m}" for m in body)])
@@ -146,17 +152,43 @@ class Trainer:
         self.eval_env.close()
 
     def save_checkpoint(self, name: str, epoch: int) -> None:
-        checkpoint.save({
+        """Everything needed to continue exactly: networks, optimisers, noise, every RNG, counters,
+        and the replay memory when `save_buffer` is set."""
+        payload = {
             "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "agent": self.agent.state_dict(), "epoch": epoch, "step": self.step, "episodes": self.episodes,
-        }, self.run_dir / checkpoint.CHECKPOINT_DIR / name)
+            "progress": {"best_eval": self.best_eval, "recent_returns": list(self.recent_returns),
+                         "elapsed_s": self.elapsed_before + time.perf_counter() - self.started},
+            "rng": {"torch": torch.get_rng_state(), "action_space": self.env.action_space.np_random.bit_generator.state,
+                    "episode_start": self.episode_start},
+        }
+        if self.config.save_buffer:
+            payload["memory"] = self.memory.state_dict()
+        checkpoint.save(payload, self.run_dir / checkpoint.CHECKPOINT_DIR / name)
+
+    def restore(self, payload: dict[str, Any]) -> int:
+        """Continue from a checkpoint of this run; returns the epoch to start at."""
+        self.agent.load_state_dict(payload["agent"])
+        self.step, self.episodes = payload["step"], payload["episodes"]
+        progress = payload["progress"]
+        self.best_eval = progress["best_eval"]
+        self.recent_returns.extend(progress["recent_returns"])
+        self.elapsed_before = progress["elapsed_s"]
+        torch.set_rng_state(payload["rng"]["torch"])
+        self.env.action_space.np_random.bit_generator.state = payload["rng"]["action_space"]
+        self.episode_start = payload["rng"]["episode_start"]
+        if "memory" in payload:
+            self.memory.load_state_dict(payload["memory"])
+        return int(payload["epoch"])
 
     # --- the loop --------------------------------------------------------------------------------
-    def run(self) -> TrainResult:
-        self._open_logs()
+    def run(self, resume: dict[str, Any] | None = None) -> TrainResult:
+        """Train (or only evaluate, with train: false); `resume` is a checkpoint of this run."""
+        start_epoch = self.restore(resume) if resume else 0
+        self._open_logs(resume is not None)
         try:
             if self.config.train:
-                self._train()
+                self._train(start_epoch, resumed=resume is not None)
             else:
                 self._evaluate(epoch=0)
         finally:
@@ -176,12 +208,16 @@ class Trainer:
             tqdm.write(f"video {recording.summary()}")
         return self.result
 
-    def _train(self) -> None:
+    def _train(self, start_epoch: int, resumed: bool) -> None:
         c = self.config
-        start = time.perf_counter()
-        self._begin_episode(seed=c.seed)
-        progress = tqdm(total=c.total_steps, unit="step", disable=None, dynamic_ncols=True)
-        for epoch in range(c.epochs):
+        if resumed:  # replay the reset that began the checkpoint's fresh episode
+            rng_state, seed = self.episode_start
+            self.env.unwrapped.np_random.bit_generator.state = rng_state
+            self._begin_episode(seed=seed)
+        else:
+            self._begin_episode(seed=c.seed)
+        progress = tqdm(total=c.total_steps, initial=self.step, unit="step", disable=None, dynamic_ncols=True)
+        for epoch in range(start_epoch, c.epochs):
             self.agent.begin_epoch(epoch)
             epoch_start, epoch_reward, nonfinite = time.perf_counter(), 0.0, 0
             losses: dict[str, float] = {}
@@ -221,7 +257,8 @@ class Trainer:
 
             elapsed = time.perf_counter() - epoch_start
             row: dict[str, Any] = {
-                "epoch": epoch, "step": self.step, "time/elapsed_s": time.perf_counter() - start,
+                "epoch": epoch, "step": self.step,
+                "time/elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
                 "time/sps": c.steps / elapsed if elapsed > 0 else float("nan"),
                 "rollout/epoch_reward": epoch_reward, "rollout/reward_per_action": epoch_reward / c.steps,
                 "rollout/episodes": len(finished), "rollout/nonfinite": nonfinite,
@@ -243,6 +280,8 @@ class Trainer:
         progress.close()
 
     def _begin_episode(self, seed: int | None = None) -> None:
+        # Remembered so that a resumed run can replay this very reset (checkpoints fall between episodes).
+        self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed)
         self.obs, _ = self.env.reset(seed=seed)
         self.agent.reset_noise()
         self.episode_return, self.episode_length = 0.0, 0
@@ -294,6 +333,22 @@ class Trainer:
         self.metrics.write(row)
         if self.tensorboard:
             self.tensorboard.write(row, self.step)
+
+
+def resume(run_dir: Path, overrides: list[str] | None = None) -> TrainResult:
+    """Continue a run from its latest checkpoint, in the same directory (`arise train --resume`).
+    Overrides may change how long it runs (epochs) or how it logs, not what it learns."""
+    from arise.config import load
+
+    config = load(run_dir / "config.json", overrides)
+    payload = checkpoint.load(run_dir)
+    saved = validate(payload["config"], source=f"config stored in {run_dir}")
+    changed = {k for k in set(RunConfig.model_fields) - RESUMABLE_CHANGES if getattr(config, k) != getattr(saved, k)}
+    if changed:
+        raise ConfigError(f"--resume cannot change {', '.join(sorted(changed))}: only "
+                          f"{', '.join(sorted(RESUMABLE_CHANGES))}; start a new run instead")
+    trainer = Trainer(config, run_dir)
+    return trainer.run(resume=payload)
 
 
 def train(config: RunConfig, runs_root: Path = Path("runs"), name: str | None = None) -> TrainResult:

@@ -1,0 +1,74 @@
+"""train(N) + save + resume + train(N) equals train(2N), bit for bit, on the CPU."""
+
+import pytest
+
+from arise.cli import EXIT_USER_ERROR, main
+from arise.config import validate
+from arise.log import read_csv
+from arise.train import resume, train
+
+BASE = {"env": "pendulum", "steps": 100, "warm_up": 150, "random_warm_up": True, "batch_size": 32,
+        "actor_layers": [16, 16], "critic_layers": [16, 16], "noise_type": "ou", "eval_interval": 2,
+        "eval_episodes": 1, "checkpoint_interval": 2, "plot": "none", "seed": 11, "save_buffer": True}
+
+
+@pytest.mark.parametrize("batch_norm", [False, True])  # the hand-derived and the autograd update
+def test_resumed_run_equals_uninterrupted_run(tmp_path, batch_norm: bool) -> None:
+    values = {**BASE, "actor_batch_norm": batch_norm, "critic_batch_norm": batch_norm}
+    whole = train(validate({**values, "epochs": 6}), tmp_path, "whole")
+    train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
+    resumed = resume(tmp_path / "split", ["epochs=6"])
+
+    keys = ("step", "rollout/epoch_reward", "train/critic_loss", "train/actor_loss", "train/q_mean")
+    split_rows = read_csv(tmp_path / "split" / "metrics.csv")
+    whole_rows = read_csv(tmp_path / "whole" / "metrics.csv")
+    for key in keys:
+        assert split_rows[key] == whole_rows[key], key  # the CSV continues seamlessly
+    assert [r["train/critic_loss"] for r in resumed.history] == [r["train/critic_loss"] for r in whole.history[3:]]
+    assert read_csv(tmp_path / "split" / "episodes.csv") == read_csv(tmp_path / "whole" / "episodes.csv")
+
+
+def test_resume_rewrites_rows_logged_after_the_checkpoint(tmp_path) -> None:
+    import shutil
+
+    train(validate({**BASE, "epochs": 2}), tmp_path, "r")
+    latest = tmp_path / "r" / "checkpoints" / "latest.pt"
+    shutil.copy(latest, tmp_path / "epoch2.pt")
+    resume(tmp_path / "r", ["epochs=3"])
+    shutil.copy(tmp_path / "epoch2.pt", latest)  # as if killed after logging epoch 3, before its checkpoint
+    resume(tmp_path / "r", ["epochs=4"])
+    assert read_csv(tmp_path / "r" / "metrics.csv")["step"] == [100, 200, 300, 400]
+    assert read_csv(tmp_path / "r" / "episodes.csv")["step"] == [100, 200, 300, 400]
+
+
+def test_a_run_killed_with_sigkill_resumes(tmp_path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    command = [sys.executable, "-m", "arise.cli", "train", "ddpg/pendulum", "--runs-dir", str(tmp_path),
+               "--name", "k", "--set", "plot=none", "--set", "epochs=40", "--set", "checkpoint_interval=2"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    latest = tmp_path / "k" / "checkpoints" / "latest.pt"
+    deadline = time.monotonic() + 120
+    while not latest.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)  # kill somewhere in the middle of later epochs
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    from arise import checkpoint
+
+    saved_epoch = checkpoint.load(tmp_path / "k")["epoch"]
+    assert 2 <= saved_epoch < 40
+    result = resume(tmp_path / "k", [f"epochs={saved_epoch + 2}"])
+    steps = read_csv(tmp_path / "k" / "metrics.csv")["step"]
+    assert steps == [200 * (i + 1) for i in range(saved_epoch + 2)]  # no gap, no duplicate
+    assert result.history[-1]["step"] == 200 * (saved_epoch + 2)
+
+
+def test_resume_refuses_to_change_what_is_learnt(tmp_path, capsys) -> None:
+    train(validate({**BASE, "epochs": 1}), tmp_path, "r")
+    code = main(["train", "--resume", str(tmp_path / "r"), "--set", "tau=0.5"])
+    assert code == EXIT_USER_ERROR
+    assert "--resume cannot change tau" in capsys.readouterr().err

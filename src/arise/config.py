@@ -63,11 +63,19 @@ class RunConfig(BaseModel):
     tau: float = Field(0.001, gt=0, le=1, description="Soft target update rate.")
     theta: float = Field(0.15, ge=0, description="OU mean reversion rate.")
 
+    # --- TD3 (Fujimoto et al. 2018) and SAC (Haarnoja et al. 2018) -----------------------------
+    policy_delay: int = Field(2, ge=1, description="TD3: critic updates per actor and target update.")
+    target_noise: float = Field(0.2, ge=0, description="TD3: std of the target policy smoothing noise.")
+    target_noise_clip: float = Field(0.5, ge=0, description="TD3: the smoothing noise is clipped to +-this.")
+    initial_alpha: float = Field(1.0, gt=0, description="SAC: initial entropy temperature.")
+    alpha_learning_rate: float = Field(3e-4, gt=0, le=1, description="SAC: Adam step size of log alpha.")
+    target_entropy: float | None = Field(None, description="SAC: target entropy (null: -act_dim).")
+
     # --- beyond Table 1 ------------------------------------------------------------------------
     description: str = Field("", description="Free text: where a preset's values come from.")
     env: str = Field("humanoid", description="Short name (see `arise envs`) or any Gymnasium id.")
     seed: int = Field(0, ge=0, description="Seeds every random source of the run.")
-    algorithm: Literal["ddpg"] = Field("ddpg", description="Learning algorithm.")
+    algorithm: Literal["ddpg", "td3", "sac"] = Field("ddpg", description="Learning algorithm.")
     buffer_size: int = Field(1_000_000, ge=1, description="Replay memory capacity.")
     critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic "
                                        "(the paper uses 1e-2; the report none).")

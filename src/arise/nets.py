@@ -201,6 +201,7 @@ class FlatAdam:
         """Differentiate `loss` with respect to these parameters only, then take an Adam step."""
         self.apply(torch.autograd.grad(loss, self.params))
 
+    @torch.no_grad()
     def apply(self, grads: Sequence[torch.Tensor]) -> None:
         """An Adam step with the given gradients, one per parameter in order."""
         flat_grad = torch.cat([g.reshape(-1) for g in grads])
@@ -234,3 +235,64 @@ def polyak_update(source: nn.Module, target: nn.Module, tau: float) -> None:
             target_buffer.lerp_(source_buffer, tau)
         else:
             target_buffer.copy_(source_buffer)
+
+
+class QCritic(nn.Module):
+    """Q(s, a) with state and action concatenated at the input (TD3's and SAC's critic)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.body = mlp(obs_dim + act_dim, hidden)
+        self.out = nn.Linear(hidden[-1], 1)
+        fan_in_init(self, generator)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Shape [B]."""
+        return self.out(self.body(torch.cat([obs, action], dim=-1))).squeeze(-1)
+
+
+class TwinQCritic(nn.Module):
+    """Two independent Q networks (clipped double Q, Fujimoto et al. 2018), one module so that one
+    flat optimiser steps both."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.q1 = QCritic(obs_dim, act_dim, hidden, generator)
+        self.q2 = QCritic(obs_dim, act_dim, hidden, generator)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.q1(obs, action), self.q2(obs, action)
+
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SAC's usual clamp (Haarnoja et al.'s reference code)
+
+
+class SquashedGaussianActor(nn.Module):
+    """SAC's policy: a = tanh(u), u ~ N(mean(s), std(s)); log pi(a|s) includes the tanh Jacobian
+    (Haarnoja et al. 2018, appendix C, eq. 21)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.body = mlp(obs_dim, hidden)
+        self.mean = nn.Linear(hidden[-1], act_dim)
+        self.log_std = nn.Linear(hidden[-1], act_dim)
+        fan_in_init(self, generator)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        features = self.body(obs)
+        return self.mean(features), self.log_std(features).clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action in (-1, 1) and its log-probability, shape [B]."""
+        mean, log_std = self(obs)
+        std = log_std.exp()
+        noise = torch.randn_like(mean)
+        pre_tanh = mean + std * noise
+        action = torch.tanh(pre_tanh)
+        gaussian_log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        # log(1 - tanh(u)^2) written stably: 2 * (log 2 - u - softplus(-2u))
+        jacobian = (2 * (math.log(2) - pre_tanh - torch.nn.functional.softplus(-2 * pre_tanh))).sum(-1)
+        return action, gaussian_log_prob - jacobian
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self(obs)[0])

@@ -35,4 +35,12 @@ def make_algorithm(config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> 
         from arise.algos.ddpg import DDPG
 
         return DDPG(config, obs_dim, act_dim, seed)
+    if config.algorithm == "td3":
+        from arise.algos.td3 import TD3
+
+        return TD3(config, obs_dim, act_dim, seed)
+    if config.algorithm == "sac":
+        from arise.algos.sac import SAC
+
+        return SAC(config, obs_dim, act_dim, seed)
     raise ValueError(f"unknown algorithm '{config.algorithm}'")

@@ -296,3 +296,13 @@ class SquashedGaussianActor(nn.Module):
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self(obs)[0])
+
+
+def state_dicts(owner: object, names: Sequence[str]) -> dict[str, dict]:
+    """The state_dict() of each named network or optimiser attribute of an algorithm."""
+    return {name: getattr(owner, name).state_dict() for name in names}
+
+
+def load_state_dicts(owner: object, state: dict[str, dict], names: Sequence[str]) -> None:
+    for name in names:
+        getattr(owner, name).load_state_dict(state[name])

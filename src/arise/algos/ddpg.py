@@ -23,10 +23,23 @@ import torch.nn.functional as F
 
 from arise.buffers import Batch, range_normalize
 from arise.config import RunConfig
-from arise.nets import DeterministicActor, FlatAdam, LateActionCritic, flatten_parameters, is_plain, polyak_update
+from arise.nets import (
+    DeterministicActor,
+    FlatAdam,
+    LateActionCritic,
+    flatten_parameters,
+    is_plain,
+    load_state_dicts,
+    polyak_update,
+    state_dicts,
+)
 from arise.noise import epsilon_at, lr_factor, make_noise, noise_scale
 
 ACTION_RANGE = 2.0  # actions live in [-1, 1] inside the algorithm
+
+
+# networks and optimisers saved by name
+PARTS = ("actor", "critic", "actor_target", "critic_target", "actor_optimizer", "critic_optimizer")
 
 
 class DDPG:
@@ -144,17 +157,11 @@ class DDPG:
         return rewards + self.config.gamma * (1.0 - terminated) * next_q
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            "noise": self.noise.state_dict(), "rng": self.rng.bit_generator.state, "epoch": self.epoch,
-        }
+        return {**state_dicts(self, PARTS), "noise": self.noise.state_dict(), "rng": self.rng.bit_generator.state,
+                "epoch": self.epoch}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for name in ("actor", "critic", "actor_target", "critic_target", "actor_optimizer", "critic_optimizer"):
-            getattr(self, name).load_state_dict(state[name])
+        load_state_dicts(self, state, PARTS)
         self.noise.load_state_dict(state["noise"])
         self.rng.bit_generator.state = state["rng"]
         self.begin_epoch(state["epoch"])

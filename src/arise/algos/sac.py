@@ -21,8 +21,19 @@ import torch
 
 from arise.buffers import Batch
 from arise.config import RunConfig
-from arise.nets import FlatAdam, SquashedGaussianActor, TwinQCritic, flatten_parameters, polyak_update
+from arise.nets import (
+    FlatAdam,
+    SquashedGaussianActor,
+    TwinQCritic,
+    flatten_parameters,
+    load_state_dicts,
+    polyak_update,
+    state_dicts,
+)
 from arise.noise import lr_factor
+
+# networks and optimisers saved by name
+PARTS = ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer", "alpha_optimizer")
 
 
 class SAC:
@@ -90,16 +101,10 @@ class SAC:
         return dict(zip(("critic_loss", "actor_loss", "q_mean", "alpha", "entropy"), values, strict=True))
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
-            "actor_optimizer": self.actor_optimizer.state_dict(), "critic_optimizer": self.critic_optimizer.state_dict(),
-            "alpha_optimizer": self.alpha_optimizer.state_dict(), "epoch": self.epoch,
-        }
+        return {**state_dicts(self, PARTS), "log_alpha": self.log_alpha.detach().clone(), "epoch": self.epoch}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for name in ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer", "alpha_optimizer"):
-            getattr(self, name).load_state_dict(state[name])
+        load_state_dicts(self, state, PARTS)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         self.begin_epoch(state["epoch"])

@@ -20,8 +20,19 @@ import torch
 
 from arise.buffers import Batch
 from arise.config import RunConfig
-from arise.nets import DeterministicActor, FlatAdam, TwinQCritic, flatten_parameters, polyak_update
+from arise.nets import (
+    DeterministicActor,
+    FlatAdam,
+    TwinQCritic,
+    flatten_parameters,
+    load_state_dicts,
+    polyak_update,
+    state_dicts,
+)
 from arise.noise import lr_factor, noise_scale
+
+# networks and optimisers saved by name
+PARTS = ("actor", "critic", "actor_target", "critic_target", "actor_optimizer", "critic_optimizer")
 
 
 class TD3:
@@ -95,17 +106,11 @@ class TD3:
         return {"critic_loss": critic_value, "actor_loss": self.last_actor_loss, "q_mean": q_mean}
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(), "critic_optimizer": self.critic_optimizer.state_dict(),
-            "rng": self.rng.bit_generator.state, "epoch": self.epoch, "updates": self.updates,
-            "last_actor_loss": self.last_actor_loss,
-        }
+        return {**state_dicts(self, PARTS), "rng": self.rng.bit_generator.state, "epoch": self.epoch,
+                "updates": self.updates, "last_actor_loss": self.last_actor_loss}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for name in ("actor", "critic", "actor_target", "critic_target", "actor_optimizer", "critic_optimizer"):
-            getattr(self, name).load_state_dict(state[name])
+        load_state_dicts(self, state, PARTS)
         self.rng.bit_generator.state = state["rng"]
         self.updates, self.last_actor_loss = state["updates"], state["last_actor_loss"]
         self.begin_epoch(state["epoch"])

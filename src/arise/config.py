@@ -96,6 +96,8 @@ class RunConfig(BaseModel):
         [], description="Epochs at which both learning rates are multiplied by lr_decay_factor "
         "(the report: 100, 300, 600, 1000, ...). Empty: no decay.")
     lr_decay_factor: float = Field(0.5, gt=0, le=1, description="Learning-rate decay factor.")
+    obs_normalization: bool = Field(False, description="Normalise observations with running mean and "
+                                    "std (saved in checkpoints); the memory keeps raw observations.")
     state_range: float | None = Field(None, gt=0, description="The report's state normalisation: "
                                       "(s + range/2) / range, e.g. 10 for states in [-5, 5].")
     action_range: float | None = Field(None, gt=0, description="The same for actions (2 for [-1, 1]).")

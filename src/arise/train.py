@@ -116,6 +116,7 @@ class Trainer:
                                     self.act_dim, config.seed)
         if config.load_weights:
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
+        self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
         self.memory = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, seed=config.seed + 2)
         self.env.action_space.seed(config.seed + 3)
         self.run_dir = run_dir
@@ -235,6 +236,8 @@ class Trainer:
                     self._on_nonfinite(field, epoch)
                     self._begin_episode()  # the transition is dropped, the episode abandoned
                     continue
+                if self.observe is not None:
+                    self.observe(next_obs)
                 reward = float(reward)
                 self.memory.remember(self.obs, action, reward * c.reward_multiply, next_obs, terminated, truncated,
                                      state_range=c.state_range, action_range=c.action_range)
@@ -283,6 +286,8 @@ class Trainer:
         # Remembered so that a resumed run can replay this very reset (checkpoints fall between episodes).
         self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed)
         self.obs, _ = self.env.reset(seed=seed)
+        if self.observe is not None:
+            self.observe(self.obs)
         self.agent.reset_noise()
         self.episode_return, self.episode_length = 0.0, 0
         self.tracker.start()

@@ -31,6 +31,15 @@ class Algorithm(Protocol):
 
 
 def make_algorithm(config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> Algorithm:
+    agent = _make(config, obs_dim, act_dim, seed)
+    if config.obs_normalization:
+        from arise.normalize import NormalizedObservations
+
+        return NormalizedObservations(agent, obs_dim)
+    return agent
+
+
+def _make(config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> Algorithm:
     if config.algorithm == "ddpg":
         from arise.algos.ddpg import DDPG
 

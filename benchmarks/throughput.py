@@ -1,0 +1,127 @@
+"""Training throughput on the humanoids: arise against Stable-Baselines3, measured in one run.
+
+For each case it prints training steps/s (one env step + one update per step, after a random warm-up
+that fills the memory) for arise and for SB3 with the same network sizes, batch, update schedule and
+exploration, and their ratio (target: arise >= 2.5x); then arise's bare update cost (no env) and
+env-only cost, and how close the loop comes to their sum (target: within 15%). Needs the bench
+extra: pip install -e '.[bench]'.
+
+    python benchmarks/throughput.py [--steps 1000] [--cases ddpg-report td3 sac]
+
+Cases: ddpg-report (Table 1 on `humanoid`; SB3 has no batch norm and one learning rate, so its nets
+are plain), td3 and sac (their presets on `humanoid-mujoco`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+import numpy as np
+import torch
+
+from arise.config import RunConfig, load
+from arise.envs import make_env, resolve
+from arise.train import Trainer
+
+CASES = {"ddpg-report": "ddpg/report", "td3": "td3/humanoid-mujoco", "sac": "sac/humanoid-mujoco"}
+
+
+def bench_config(preset: str, steps: int) -> RunConfig:
+    return load(preset, ["device=cpu", "plot=none", "threads=1", f"steps={steps}", "epochs=2", f"warm_up={steps}",
+                         "random_warm_up=true", "eval_interval=0", "eval_episodes=1", "reset=false",
+                         "buffer_size=100000"])
+
+
+def arise_sps(config: RunConfig) -> tuple[float, Trainer]:
+    """Steps/s of the second epoch: the first is the random warm-up."""
+    with TemporaryDirectory() as runs:
+        trainer = Trainer(config, Path(runs) / "bench")
+        result = trainer.run()
+    return result.history[1]["time/sps"], trainer
+
+
+def bare_costs(trainer: Trainer, config: RunConfig, repeats: int = 200) -> tuple[float, float]:
+    """(ms per update on real transitions, ms per env step with random actions)."""
+    agent, memory = trainer.agent, trainer.memory
+    for _ in range(10):
+        agent.update(memory.samples(config.batch_size))
+    start = time.perf_counter()
+    for _ in range(repeats):
+        agent.update(memory.samples(config.batch_size))
+    update_ms = (time.perf_counter() - start) / repeats * 1e3
+    env = make_env(config.env)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(1000)]
+    start = time.perf_counter()
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    env_ms = (time.perf_counter() - start) / len(actions) * 1e3
+    env.close()
+    return update_ms, env_ms
+
+
+def sb3_sps(case: str, config: RunConfig) -> float:
+    import gymnasium as gym
+    from stable_baselines3 import DDPG, SAC, TD3
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    env = gym.make(resolve(config.env))
+    act_dim = env.action_space.shape[0]
+    marks: dict[int, float] = {}
+
+    class Clock(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps in (config.steps, 2 * config.steps):
+                marks[self.num_timesteps] = time.perf_counter()
+            return True
+
+    common = {"buffer_size": config.buffer_size, "learning_starts": config.warm_up, "batch_size": config.batch_size,
+              "tau": config.tau, "gamma": config.gamma, "train_freq": 1, "gradient_steps": 1, "seed": 0,
+              "device": "cpu", "policy_kwargs": {"net_arch": {"pi": config.actor_layers, "qf": config.critic_layers}}}
+    std = 2.0 * config.sigma * config.initial_noise_scale
+    if case == "ddpg-report":
+        noise = OrnsteinUhlenbeckActionNoise(np.zeros(act_dim), std * np.ones(act_dim), theta=config.theta,
+                                             dt=config.ou_dt)
+        model = DDPG("MlpPolicy", env, learning_rate=config.critic_learning_rate, action_noise=noise, **common)
+    elif case == "td3":
+        model = TD3("MlpPolicy", env, learning_rate=config.critic_learning_rate, policy_delay=config.policy_delay,
+                    target_policy_noise=config.target_noise, target_noise_clip=config.target_noise_clip,
+                    action_noise=NormalActionNoise(np.zeros(act_dim), std * np.ones(act_dim)), **common)
+    else:
+        model = SAC("MlpPolicy", env, learning_rate=config.critic_learning_rate, ent_coef="auto", **common)
+    model.learn(2 * config.steps, callback=Clock())
+    return config.steps / (marks[2 * config.steps] - marks[config.steps])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=1000, help="warm-up steps, then as many timed steps")
+    parser.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rows = []
+    for case in args.cases:
+        config = bench_config(CASES[case], args.steps)
+        ours, trainer = arise_sps(config)
+        update_ms, env_ms = bare_costs(trainer, config)
+        peer = sb3_sps(case, config)
+        loop_ms = 1e3 / ours
+        rows.append((case, config.env, ours, peer, update_ms, env_ms, loop_ms))
+        print(f"  {case}: arise {ours:.0f} steps/s, SB3 {peer:.0f} steps/s", flush=True)
+    print(f"\n{'case':12} {'env':16} {'arise sps':>9} {'SB3 sps':>8} {'ratio':>6} {'update ms':>9} {'env ms':>7} "
+          f"{'loop ms':>8} {'loop/(update+env)':>18}")
+    for case, env, ours, peer, update_ms, env_ms, loop_ms in rows:
+        print(f"{case:12} {env:16} {ours:9.0f} {peer:8.0f} {ours / peer:5.2f}x {update_ms:9.2f} {env_ms:7.2f} "
+              f"{loop_ms:8.2f} {loop_ms / (update_ms + env_ms):17.2f}x")
+    print("targets: ratio >= 2.5x; loop within 15% of update + env (<= 1.15x). One torch thread each.")
+
+
+if __name__ == "__main__":
+    main()

@@ -72,3 +72,11 @@ def test_resume_refuses_to_change_what_is_learnt(tmp_path, capsys) -> None:
     code = main(["train", "--resume", str(tmp_path / "r"), "--set", "tau=0.5"])
     assert code == EXIT_USER_ERROR
     assert "--resume cannot change tau" in capsys.readouterr().err
+
+
+def test_resume_without_the_memory_refills_it_before_updating(tmp_path) -> None:
+    values = {**BASE, "save_buffer": False, "warm_up": 150}
+    train(validate({**values, "epochs": 3}), tmp_path, "r")
+    resumed = resume(tmp_path / "r", ["epochs=6"])
+    assert "train/critic_loss" not in resumed.history[0]  # 100 transitions < warm_up: still refilling
+    assert "train/critic_loss" in resumed.history[1]

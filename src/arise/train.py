@@ -116,6 +116,7 @@ class Trainer:
                                     self.act_dim, config.seed)
         if config.load_weights:
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
+        self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
         self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
         self.memory = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, seed=config.seed + 2)
         self.env.action_space.seed(config.seed + 3)
@@ -180,6 +181,8 @@ class Trainer:
         self.episode_start = payload["rng"]["episode_start"]
         if "memory" in payload:
             self.memory.load_state_dict(payload["memory"])
+        else:  # a checkpoint without its memory: refill warm_up transitions (acting on the policy) first
+            self.min_memory = max(self.config.batch_size, self.config.warm_up)
         return int(payload["epoch"])
 
     # --- the loop --------------------------------------------------------------------------------
@@ -245,7 +248,7 @@ class Trainer:
                 self.episode_return += reward
                 self.episode_length += 1
                 self.tracker.step(info)
-                if self.step >= c.warm_up and len(self.memory) >= c.batch_size:
+                if self.step >= c.warm_up and len(self.memory) >= self.min_memory:
                     for key, value in self.agent.update(self.memory.samples(c.batch_size)).items():
                         losses[key] = losses.get(key, 0.0) + value
                     updates += 1

@@ -63,7 +63,7 @@ def test_critic_and_targets_are_flat_vectors(n: int) -> None:
 def test_critic_loss_is_the_batch_mean_not_the_sum() -> None:
     one, two = make_agent(), make_agent()
     batch = random_batch(8)
-    doubled = Batch(*(np.concatenate([x, x]) for x in batch))
+    doubled = Batch(*(np.concatenate([x, x]) for x in batch[:6]))
     assert one.update(batch)["critic_loss"] == pytest.approx(two.update(doubled)["critic_loss"], rel=1e-6)
 
 

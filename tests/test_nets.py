@@ -58,3 +58,17 @@ def test_hand_update_equals_autograd_update(action_range) -> None:
                                    rtol=1e-4, atol=1e-6)
     obs = np.zeros(OBS, np.float32)
     np.testing.assert_allclose(by_hand.act(obs, False), by_autograd.act(obs, False), rtol=1e-4, atol=1e-6)
+
+
+def test_hand_update_equals_autograd_update_with_importance_weights() -> None:
+    values = {"actor_layers": [16, 12], "critic_layers": [16, 12], "actor_batch_norm": False,
+              "critic_batch_norm": False}
+    by_hand, by_autograd = (DDPG(validate(values), OBS, ACT, seed=0) for _ in range(2))
+    by_autograd._plain = False
+    weights = np.random.default_rng(0).uniform(0.1, 1.0, 32).astype(np.float32)
+    for seed in range(3):
+        batch = random_batch(32, seed)._replace(weights=weights)
+        assert by_hand.update(batch) == pytest.approx(by_autograd.update(batch), rel=1e-4, abs=1e-6)
+    np.testing.assert_allclose(by_hand.td_errors, by_autograd.td_errors, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(by_hand.critic.flat_parameters, by_autograd.critic.flat_parameters,
+                               rtol=1e-4, atol=1e-6)

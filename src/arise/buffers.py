@@ -27,6 +27,8 @@ class Batch(NamedTuple):
     next_obs: np.ndarray     # [B, obs_dim] float32
     terminated: np.ndarray   # [B] float32, 1.0 where the episode ended by a fall
     truncated: np.ndarray    # [B] float32, 1.0 where it ended by a time limit
+    weights: np.ndarray | None = None  # [B] importance-sampling weights (prioritised replay only)
+    indices: np.ndarray | None = None  # [B] memory slots, to update their priorities
 
 
 class ReplayBuffer:
@@ -83,3 +85,90 @@ class ReplayBuffer:
             getattr(self, name)[:n] = np.asarray(state[name])
         self.position, self.size = state["position"] % self.capacity, n
         self.rng.bit_generator.state = state["rng"]
+
+
+class SumTree:
+    """A binary tree whose leaves hold priorities and whose inner nodes hold sums of their children:
+    O(log n) updates and O(log n) prefix-sum searches (Schaul et al. 2016, appendix B.2.1)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.leaves = max(2, 1 << (capacity - 1).bit_length())  # a power of two >= capacity
+        self.nodes = np.zeros(2 * self.leaves, dtype=np.float64)  # node 1 is the root; leaves from self.leaves
+
+    @property
+    def total(self) -> float:
+        return float(self.nodes[1])
+
+    def priorities(self, indices: np.ndarray) -> np.ndarray:
+        return self.nodes[self.leaves + indices]
+
+    def update(self, indices: np.ndarray, priorities: np.ndarray) -> None:
+        """Set leaf priorities, then refresh the sums on each path to the root (duplicates allowed)."""
+        nodes = self.leaves + np.asarray(indices)
+        self.nodes[nodes] = priorities
+        while nodes[0] > 1:  # every leaf has the same depth, so the paths climb level by level
+            nodes = np.unique(nodes // 2)
+            self.nodes[nodes] = self.nodes[2 * nodes] + self.nodes[2 * nodes + 1]
+
+    def set_one(self, index: int, priority: float) -> None:
+        """The same for one leaf, without numpy's per-call overhead (once per env step)."""
+        node = self.leaves + index
+        self.nodes[node] = priority
+        while node > 1:
+            node //= 2
+            self.nodes[node] = self.nodes[2 * node] + self.nodes[2 * node + 1]
+
+    def find(self, prefix_sums: np.ndarray) -> np.ndarray:
+        """For each value v in [0, total), the leaf i with sum(p[:i]) <= v < sum(p[:i+1])."""
+        nodes = np.ones(len(prefix_sums), dtype=np.int64)
+        values = np.asarray(prefix_sums, dtype=np.float64).copy()
+        while nodes[0] < self.leaves:  # all paths have the same depth
+            left = 2 * nodes
+            go_right = values >= self.nodes[left]
+            values -= np.where(go_right, self.nodes[left], 0.0)
+            nodes = left + go_right
+        return nodes - self.leaves
+
+
+class PrioritizedReplayBuffer(ReplayBuffer):
+    """Proportional prioritised replay (Schaul et al. 2016): P(i) = p_i^alpha / sum_k p_k^alpha,
+    importance weights w_i = (N P(i))^-beta / max_j w_j, new transitions at the highest priority."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int, alpha: float, epsilon: float) -> None:
+        super().__init__(capacity, obs_dim, act_dim, seed)
+        self.alpha, self.epsilon = alpha, epsilon
+        self.tree = SumTree(capacity)
+        self.max_priority = 1.0
+        self.beta = 1.0
+
+    def remember(self, state: np.ndarray, action: np.ndarray, reward: float, next_state: np.ndarray,
+                 terminated: bool, truncated: bool = False, state_range: float | None = None,
+                 action_range: float | None = None) -> None:
+        index = self.position
+        super().remember(state, action, reward, next_state, terminated, truncated, state_range, action_range)
+        self.tree.set_one(index, self.max_priority)
+
+    def samples(self, batch_size: int) -> Batch:
+        """Stratified: one draw from each of batch_size equal slices of the priority mass."""
+        if batch_size > self.size:
+            raise ValueError(f"cannot sample {batch_size} transitions from a memory of {self.size}")
+        edges = (np.arange(batch_size) + self.rng.random(batch_size)) * (self.tree.total / batch_size)
+        idx = np.minimum(self.tree.find(np.minimum(edges, np.nextafter(self.tree.total, 0))), self.size - 1)
+        probabilities = self.tree.priorities(idx) / self.tree.total
+        weights = (self.size * probabilities) ** -self.beta
+        return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.terminated[idx],
+                     self.truncated[idx], (weights / weights.max()).astype(np.float32), idx)
+
+    def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
+        priorities = (np.abs(td_errors) + self.epsilon) ** self.alpha
+        self.tree.update(indices, priorities)
+        self.max_priority = max(self.max_priority, float(priorities.max()))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "tree": torch.from_numpy(self.tree.nodes.copy()),
+                "max_priority": self.max_priority, "beta": self.beta}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.tree.nodes[:] = np.asarray(state["tree"])
+        self.max_priority, self.beta = state["max_priority"], state["beta"]

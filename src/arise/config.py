@@ -77,6 +77,12 @@ class RunConfig(BaseModel):
     seed: int = Field(0, ge=0, description="Seeds every random source of the run.")
     algorithm: Literal["ddpg", "td3", "sac"] = Field("ddpg", description="Learning algorithm.")
     buffer_size: int = Field(1_000_000, ge=1, description="Replay memory capacity.")
+    prioritized_replay: bool = Field(False, description="Proportional prioritised replay (Schaul et al. "
+                                     "2016) instead of uniform sampling.")
+    per_alpha: float = Field(0.6, ge=0, le=1, description="PER: how much prioritisation (0: uniform).")
+    per_beta: float = Field(0.4, ge=0, le=1, description="PER: importance-weight exponent at the start, "
+                            "annealed linearly to 1 over the run.")
+    per_epsilon: float = Field(1e-6, gt=0, description="PER: added to |TD error| so no priority is 0.")
     critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic "
                                        "(the paper uses 1e-2; the report none).")
     final_layer_init: float | None = Field(3e-3, gt=0, description="Output layers start U(-b, b): the "

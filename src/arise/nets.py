@@ -306,3 +306,9 @@ def state_dicts(owner: object, names: Sequence[str]) -> dict[str, dict]:
 def load_state_dicts(owner: object, state: dict[str, dict], names: Sequence[str]) -> None:
     for name in names:
         getattr(owner, name).load_state_dict(state[name])
+
+
+def weighted_mse(prediction: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+    """mean (prediction - target)^2, each term scaled by its importance weight when given (PER)."""
+    squared = (prediction - target).square()
+    return squared.mean() if weights is None else (weights * squared).mean()

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from arise import checkpoint
 from arise.algos import Algorithm, make_algorithm
 from arise.bodies import EpisodeTracker, make_probe, metric_names
-from arise.buffers import ReplayBuffer
+from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer
 from arise.config import RunConfig, dump, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
 from arise.errors import CheckpointError, ConfigError, SimulatorError
@@ -118,7 +118,10 @@ class Trainer:
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
         self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
         self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
-        self.memory = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, seed=config.seed + 2)
+        self.memory = (PrioritizedReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, config.seed + 2,
+                                               config.per_alpha, config.per_epsilon)
+                       if config.prioritized_replay else
+                       ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, seed=config.seed + 2))
         self.env.action_space.seed(config.seed + 3)
         self.run_dir = run_dir
         self.result = TrainResult(run_dir)
@@ -223,6 +226,8 @@ class Trainer:
         progress = tqdm(total=c.total_steps, initial=self.step, unit="step", disable=None, dynamic_ncols=True)
         for epoch in range(start_epoch, c.epochs):
             self.agent.begin_epoch(epoch)
+            if isinstance(self.memory, PrioritizedReplayBuffer):  # beta anneals linearly to 1 (Schaul et al.)
+                self.memory.beta = c.per_beta + (1 - c.per_beta) * min(1.0, self.step / c.total_steps)
             epoch_start, epoch_reward, nonfinite = time.perf_counter(), 0.0, 0
             losses: dict[str, float] = {}
             updates = 0
@@ -249,8 +254,11 @@ class Trainer:
                 self.episode_length += 1
                 self.tracker.step(info)
                 if self.step >= c.warm_up and len(self.memory) >= self.min_memory:
-                    for key, value in self.agent.update(self.memory.samples(c.batch_size)).items():
+                    batch = self.memory.samples(c.batch_size)
+                    for key, value in self.agent.update(batch).items():
                         losses[key] = losses.get(key, 0.0) + value
+                    if batch.indices is not None:  # prioritised replay: new priorities from the TD errors
+                        self.memory.update_priorities(batch.indices, self.agent.td_errors)
                     updates += 1
                 if terminated or truncated:
                     finished.append(self._end_episode(bool(terminated)))

@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from arise.buffers import Batch, range_normalize
 from arise.config import RunConfig
@@ -32,6 +31,7 @@ from arise.nets import (
     load_state_dicts,
     polyak_update,
     state_dicts,
+    weighted_mse,
 )
 from arise.noise import epsilon_at, lr_factor, make_noise, noise_scale
 
@@ -108,8 +108,10 @@ class DDPG:
             self.critic.train()
 
         target = self.td_target(rewards, next_obs, terminated)
+        weights = None if batch.weights is None else self._tensor(batch.weights)
         step = self._steps_by_hand if self._plain else self._steps_by_autograd
-        critic_loss, actor_loss, q = step(obs, actions, target)
+        critic_loss, actor_loss, q = step(obs, actions, target, weights)
+        self.td_errors = (q - target).abs().numpy(force=True)  # for prioritised replay
         assert q.shape == target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
 
         polyak_update(self.critic, self.critic_target, self.config.tau)
@@ -121,10 +123,10 @@ class DDPG:
         tensor = torch.from_numpy(array)
         return tensor if self.device.type == "cpu" else tensor.to(self.device)
 
-    def _steps_by_autograd(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
-                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _steps_by_autograd(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor,
+                           weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         q = self.critic(obs, actions)
-        critic_loss = F.mse_loss(q, target)  # eq. 5, the mean over the batch
+        critic_loss = weighted_mse(q, target, weights)  # eq. 5, the mean over the batch
         self.critic_optimizer.step(critic_loss)
         # eq. 4: differentiated for the actor's weights only; the critic's weights get no gradient.
         actor_loss = -self.critic(obs, range_normalize(self.actor(obs), self.action_range)).mean()
@@ -132,12 +134,12 @@ class DDPG:
         return critic_loss.detach(), actor_loss.detach(), q.detach()
 
     @torch.no_grad()
-    def _steps_by_hand(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
-                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The same two steps with the chain rule written out (plain networks: ~2x faster here)."""
+    def _steps_by_hand(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor,
+                       weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The same two steps with the chain rule written out (plain networks: ~1.4x faster here)."""
         n = obs.shape[0]
         q, trace = self.critic.forward_traced(obs, actions)
-        error = q - target
+        error = q - target if weights is None else (q - target) * weights
         _, critic_grads = self.critic.backward_traced(trace, error * (2.0 / n))  # d/dQ of eq. 5
         self.critic_optimizer.apply(critic_grads)
 
@@ -147,7 +149,7 @@ class DDPG:
         if self.action_range is not None:
             grad_action = grad_action / self.action_range  # d/da of range_normalize
         self.actor_optimizer.apply(self.actor.backward_traced(actor_trace, grad_action))  # eq. 4
-        return error.square().mean(), -q_policy.mean(), q
+        return weighted_mse(q, target, weights), -q_policy.mean(), q
 
     @torch.no_grad()
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:

@@ -29,6 +29,7 @@ from arise.nets import (
     load_state_dicts,
     polyak_update,
     state_dicts,
+    weighted_mse,
 )
 from arise.noise import lr_factor
 
@@ -86,7 +87,9 @@ class SAC:
         target = self.td_target(rewards, next_obs, terminated)
         q1, q2 = self.critic(obs, actions)
         assert q1.shape == target.shape == (rewards.shape[0],), f"TD shapes {q1.shape} vs {target.shape}"
-        critic_loss = (q1 - target).square().mean() + (q2 - target).square().mean()
+        weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)
+        critic_loss = weighted_mse(q1, target, weights) + weighted_mse(q2, target, weights)
+        self.td_errors = (q1 - target).abs().numpy(force=True)  # for prioritised replay
         self.critic_optimizer.step(critic_loss)
 
         action, log_prob = self.actor.sample(obs)

@@ -76,6 +76,31 @@ def _render(args: argparse.Namespace) -> None:
     print(recording.summary())
 
 
+def _sweep(args: argparse.Namespace) -> None:
+    from arise.sweep import load_study, run_sweep
+
+    study = load_study(args.study)
+    out = Path(args.out) if args.out else Path("runs") / "sweeps" / study.name
+    outcomes = run_sweep(study, out, args.workers)
+    counts = {o: list(outcomes.values()).count(o) for o in sorted(set(outcomes.values()))}
+    print(f"sweep {study.name}: {len(outcomes)} runs in {out} ({', '.join(f'{n} {o}' for o, n in counts.items())}); "
+          f"summary {out / 'summary.csv'}")
+
+
+def _plot(args: argparse.Namespace) -> None:
+    from arise.aggregate import figure, load_groups, table
+
+    paths = [Path(p) for p in args.paths]
+    groups = load_groups(paths)
+    title = args.title or paths[0].name
+    out = Path(args.out) if args.out else paths[0] / f"{title}.png"
+    figure(groups, out, title)
+    markdown = table(groups)
+    out.with_suffix(".md").write_text(markdown + "\n")
+    print(markdown)
+    print(f"saved {out} and {out.with_suffix('.md')}")
+
+
 def _envs(args: argparse.Namespace) -> None:
     from arise.envs import REGISTRY, make_env, space_dims
 
@@ -143,6 +168,23 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--max-steps", type=int, default=1000)
     ren.add_argument("--frame-skip", type=int, default=1, help="keep every Nth frame (smaller files)")
     ren.set_defaults(func=_render)
+
+    swp = sub.add_parser("sweep", help="run a study: a grid of overrides x seeds, resumable",
+                         description="Run every configuration of STUDY.json (base, set, grid, seeds) in its own "
+                         "run directory; finished runs are skipped and unfinished ones resumed.")
+    swp.add_argument("study", help="study file, e.g. configs/studies/batch-size.json")
+    swp.add_argument("--out", help="sweep directory (default: runs/sweeps/NAME)")
+    swp.add_argument("--workers", type=int, help="parallel runs (default: one per core)")
+    swp.set_defaults(func=_sweep)
+
+    plt_ = sub.add_parser("plot", help="curves with 95%% bootstrap bands, IQM table, across seeds",
+                          description="Aggregate sweep directories or run directories: learning curves per "
+                          "configuration with mean and 95%% bootstrap CI over seeds, critic loss, and a "
+                          "markdown table of the final return and its IQM.")
+    plt_.add_argument("paths", nargs="+", help="sweep or run directories")
+    plt_.add_argument("--out", help="PNG path (default: FIRST_PATH/TITLE.png); the table goes beside it as .md")
+    plt_.add_argument("--title", help="figure title (default: the first path's name)")
+    plt_.set_defaults(func=_plot)
 
     envs = sub.add_parser("envs", help="list the bodies arise knows by name")
     envs.set_defaults(func=_envs)

@@ -26,7 +26,7 @@ def _thousands(value: float, _position: int) -> str:
     return f"{value / 1000:g}k" if abs(value) >= 1000 else f"{value:g}"
 
 
-def _save(fig: plt.Figure, out: Path, dpi: int) -> Path:
+def save_figure(fig: plt.Figure, out: Path, dpi: int) -> Path:
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi)
@@ -61,7 +61,7 @@ def learning_curve(metrics_csv: Path, out: Path, title: str,
         ax.set_xlabel("environment steps")
         ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
     fig.suptitle(title)
-    return _save(fig, out, dpi=100)
+    return save_figure(fig, out, dpi=100)
 
 
 def random_policy_figure(rewards: list[float], lengths: list[int], out: Path, title: str) -> Path:
@@ -74,7 +74,7 @@ def random_policy_figure(rewards: list[float], lengths: list[int], out: Path, ti
     bottom.set_ylabel("steps alive")
     bottom.set_xlabel("episode")
     fig.suptitle(title)
-    return _save(fig, out, dpi=100)
+    return save_figure(fig, out, dpi=100)
 
 
 def observation_figure(observations: np.ndarray, low: np.ndarray, high: np.ndarray, out: Path, title: str) -> Path:
@@ -94,7 +94,7 @@ def observation_figure(observations: np.ndarray, low: np.ndarray, high: np.ndarr
     ax.set_ylabel("value")
     ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
-    return _save(fig, out, dpi=100)
+    return save_figure(fig, out, dpi=100)
 
 
 def weight_histograms(named_tensors: dict[str, np.ndarray], out: Path, title: str) -> Path:
@@ -110,4 +110,4 @@ def weight_histograms(named_tensors: dict[str, np.ndarray], out: Path, title: st
     for ax in list(axes.flat)[count:]:
         ax.axis("off")
     fig.suptitle(title)
-    return _save(fig, out, dpi=90)
+    return save_figure(fig, out, dpi=90)

@@ -1,0 +1,101 @@
+"""Across seeds: mean curves with 95% bootstrap confidence bands and the interquartile mean (IQM)
+at the final budget, as rliable computes them (Agarwal et al. 2021), for `arise plot`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from arise.log import read_csv
+
+BOOTSTRAP_SAMPLES = 2000
+
+
+def iqm(values: np.ndarray) -> float:
+    """Mean of the middle 50% (scores sorted, the lowest and highest quarters dropped, fractionally)."""
+    x = np.sort(np.asarray(values, dtype=np.float64))
+    n = len(x)
+    lo, hi = 0.25 * n, 0.75 * n
+    weights = np.clip(np.minimum(np.arange(1, n + 1), hi) - np.maximum(np.arange(n), lo), 0, None)
+    return float((weights * x).sum() / weights.sum())
+
+
+def bootstrap_ci(values: np.ndarray, statistic=np.mean, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of `statistic` over runs."""
+    values = np.asarray(values, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    draws = rng.choice(values, size=(BOOTSTRAP_SAMPLES, len(values)), replace=True)
+    stats = np.apply_along_axis(statistic, 1, draws)
+    tail = (1 - level) / 2
+    return float(np.quantile(stats, tail)), float(np.quantile(stats, 1 - tail))
+
+
+@dataclass
+class Group:
+    label: str
+    steps: np.ndarray            # evaluation steps shared by all runs of the group
+    returns: np.ndarray          # [runs, evaluations]
+    critic_loss: np.ndarray      # [runs, epochs]
+    loss_steps: np.ndarray
+
+
+def load_groups(paths: list[Path]) -> dict[str, Group]:
+    """Run directories grouped by their sweep group (or alone); a sweep directory expands to its runs."""
+    runs: list[tuple[str, Path]] = []
+    for path in paths:
+        if (path / "study.json").is_file():
+            for name in json.loads((path / "study.json").read_text())["runs"]:
+                runs.append((name.rsplit(",seed=", 1)[0], path / name))
+        else:
+            runs.append((path.name, path))
+    by_label: dict[str, list[dict[str, list[float]]]] = {}
+    for label, run in runs:
+        by_label.setdefault(label, []).append(read_csv(run / "metrics.csv"))
+    groups = {}
+    for label, tables in by_label.items():
+        evaluations = [[(s, r) for s, r in zip(t["step"], t["eval/mean_return"], strict=True) if r == r]
+                       for t in tables]
+        length = min(len(e) for e in evaluations)
+        loss_length = min(len(t["step"]) for t in tables)
+        groups[label] = Group(label, np.array([s for s, _ in evaluations[0][:length]]),
+                              np.array([[r for _, r in e[:length]] for e in evaluations]),
+                              np.array([t["train/critic_loss"][:loss_length] for t in tables]),
+                              np.array(tables[0]["step"][:loss_length]))
+    return groups
+
+
+def table(groups: dict[str, Group]) -> str:
+    """Markdown: per group, seeds, final mean and 95% CI, IQM and its 95% CI at the final budget."""
+    lines = ["| configuration | seeds | final return (mean, 95% CI) | IQM (95% CI) |", "|---|---|---|---|"]
+    for label, g in groups.items():
+        final = g.returns[:, -1]
+        lo, hi = bootstrap_ci(final)
+        iqm_lo, iqm_hi = bootstrap_ci(final, iqm)
+        lines.append(f"| {label} | {len(final)} | {final.mean():.1f} [{lo:.1f}, {hi:.1f}] | "
+                     f"{iqm(final):.1f} [{iqm_lo:.1f}, {iqm_hi:.1f}] |")
+    return "\n".join(lines)
+
+
+def figure(groups: dict[str, Group], out: Path, title: str) -> Path:
+    from arise.plots import plt, save_figure
+
+    fig, (curves, losses) = plt.subplots(1, 2, figsize=(13, 4.8))
+    for label, g in groups.items():
+        mean = g.returns.mean(0)
+        bands = np.array([bootstrap_ci(g.returns[:, i]) for i in range(g.returns.shape[1])])
+        line = curves.plot(g.steps, mean, label=f"{label} (n={len(g.returns)})")[0]
+        curves.fill_between(g.steps, bands[:, 0], bands[:, 1], color=line.get_color(), alpha=0.2)
+        loss = np.nanmean(g.critic_loss, axis=0)
+        losses.plot(g.loss_steps, loss, color=line.get_color(), linewidth=0.8)
+    curves.set_title("evaluation return: mean and 95% bootstrap CI over seeds")
+    losses.set_title("critic loss (mean over seeds)")
+    losses.set_yscale("log")
+    for ax in (curves, losses):
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+    curves.legend(fontsize=8)
+    fig.suptitle(title)
+    return save_figure(fig, out, dpi=100)

@@ -1,0 +1,123 @@
+"""Studies: a base config, a grid of overrides and seeds, run as one sweep directory.
+
+STUDY.json:
+    {"name": "batch-size", "base": "ddpg/pendulum", "set": {"epochs": 50},
+     "grid": {"batch_size": [64, 128, 256]}, "seeds": [0, 1, 2]}
+Every run gets its own run directory (`<sweep>/<key=value,...>,seed=<s>/`) with its resolved config;
+`summary.csv` lists them all. Running the sweep again skips finished runs and resumes unfinished ones
+from their last checkpoint. Runs go to local processes, one per core by default.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from arise import checkpoint
+from arise.config import RunConfig, read_json, validate
+from arise.errors import CheckpointError, ConfigError
+
+STUDY_KEYS = {"name", "base", "set", "grid", "seeds", "description"}
+
+
+@dataclass(frozen=True)
+class Run:
+    name: str
+    group: str  # the run's overrides without the seed: runs of one group differ only in seed
+    config: RunConfig
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    runs: list[Run]
+
+
+def _label(values: dict[str, Any]) -> str:
+    return ",".join(f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in values.items()) or "base"
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and expand a study; every run's config is validated before anything runs."""
+    spec = read_json(path)
+    unknown = set(spec) - STUDY_KEYS
+    if unknown:
+        raise ConfigError(f"{path}: unknown study keys {sorted(unknown)}; a study has {sorted(STUDY_KEYS)}")
+    if "name" not in spec or "base" not in spec:
+        raise ConfigError(f"{path}: a study needs 'name' and 'base' (a preset or config file)")
+    seeds = spec.get("seeds", [0])
+    seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+    grid: dict[str, list[Any]] = spec.get("grid", {})
+    if any(not isinstance(v, list) or not v for v in grid.values()):
+        raise ConfigError(f"{path}: every grid entry must be a non-empty list of values")
+    base = {**read_json(spec["base"]), **spec.get("set", {})}
+    runs = []
+    for combination in itertools.product(*grid.values()):
+        overrides = dict(zip(grid, combination, strict=True))
+        group = _label(overrides)
+        for seed in seeds:
+            name = f"{group},seed={seed}"
+            runs.append(Run(name, group, validate({**base, **overrides, "seed": seed}, source=f"{path} run {name}")))
+    return Study(spec["name"], runs)
+
+
+def status(run_dir: Path, config: RunConfig) -> str:
+    """'done', 'partial' (has a checkpoint to resume from) or 'new'."""
+    try:
+        saved = checkpoint.load(run_dir)
+    except CheckpointError:
+        return "new"
+    return "done" if saved["epoch"] >= config.epochs else "partial"
+
+
+def _execute(run: Run, sweep_dir: str) -> str:
+    """One run in a worker process (torch on one thread: the workers share the cores)."""
+    from arise.train import resume, train
+
+    run_dir = Path(sweep_dir) / run.name
+    state = status(run_dir, run.config)
+    if state == "done":
+        return "skipped"
+    if state == "partial":
+        resume(run_dir, [f"epochs={run.config.epochs}"])  # the study may have grown
+        return "resumed"
+    if run_dir.exists():  # started but never checkpointed: nothing worth keeping
+        for child in sorted(run_dir.rglob("*"), reverse=True):
+            child.unlink() if child.is_file() else child.rmdir()
+    train(run.config.model_copy(update={"threads": 1, "plot": "none"}), Path(sweep_dir), run.name)
+    return "trained"
+
+
+def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None) -> dict[str, str]:
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    workers = workers or max(1, min(len(study.runs), os.cpu_count() or 1))
+    if workers == 1:
+        outcomes = [_execute(run, str(sweep_dir)) for run in study.runs]
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            outcomes = list(pool.map(_execute, study.runs, [str(sweep_dir)] * len(study.runs)))
+    write_summary(study, sweep_dir)
+    return {run.name: outcome for run, outcome in zip(study.runs, outcomes, strict=True)}
+
+
+def write_summary(study: Study, sweep_dir: Path) -> Path:
+    from arise.log import read_csv
+
+    path = sweep_dir / "summary.csv"
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["run", "group", "seed", "steps", "final_eval", "best_eval"])
+        for run in study.runs:
+            columns = read_csv(sweep_dir / run.name / "metrics.csv")
+            evals = [v for v in columns.get("eval/mean_return", []) if v == v]
+            writer.writerow([run.name, run.group, run.config.seed, int(columns["step"][-1]) if evals else 0,
+                             f"{evals[-1]:.6g}" if evals else "", f"{max(evals):.6g}" if evals else ""])
+    (sweep_dir / "study.json").write_text(json.dumps({"name": study.name, "runs": [r.name for r in study.runs]},
+                                                     indent=2) + "\n")
+    return path

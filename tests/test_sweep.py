@@ -1,0 +1,76 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from arise.aggregate import bootstrap_ci, iqm, load_groups, table
+from arise.cli import EXIT_USER_ERROR, main
+from arise.errors import ConfigError
+from arise.log import read_csv
+from arise.sweep import load_study, run_sweep
+
+TINY = {"epochs": 2, "steps": 50, "warm_up": 20, "batch_size": 8, "actor_layers": [8, 8], "critic_layers": [8, 8],
+        "eval_interval": 1, "eval_episodes": 1, "plot": "none"}
+
+
+def write_study(tmp_path, **spec) -> str:
+    path = tmp_path / "study.json"
+    path.write_text(json.dumps({"name": "tiny", "base": "ddpg/pendulum", "set": TINY, **spec}))
+    return str(path)
+
+
+def test_grid_expands_over_values_and_seeds(tmp_path) -> None:
+    study = load_study(write_study(tmp_path, grid={"batch_size": [8, 16], "tau": [0.01, 0.1]}, seeds=3))
+    assert len(study.runs) == 2 * 2 * 3
+    assert study.runs[0].name == "batch_size=8,tau=0.01,seed=0"
+    assert {r.config.seed for r in study.runs} == {0, 1, 2}
+    assert {(r.config.batch_size, r.config.tau) for r in study.runs} == {(8, 0.01), (8, 0.1), (16, 0.01), (16, 0.1)}
+    assert len({r.group for r in study.runs}) == 4
+
+
+def test_bad_studies_fail_before_running(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="unknown key 'batchsize'; did you mean 'batch_size'"):
+        load_study(write_study(tmp_path, grid={"batchsize": [8]}))
+    with pytest.raises(ConfigError, match="unknown study keys"):
+        load_study(write_study(tmp_path, grids={}))
+    with pytest.raises(ConfigError, match="non-empty list"):
+        load_study(write_study(tmp_path, grid={"tau": 0.1}))
+
+
+def test_sweep_runs_summarises_and_resumes_an_interrupted_sweep(tmp_path) -> None:
+    study = load_study(write_study(tmp_path, grid={"tau": [0.01, 0.1]}, seeds=[0, 1]))
+    sweep = tmp_path / "sweep"
+    assert set(run_sweep(study, sweep, workers=2).values()) == {"trained"}
+    with (sweep / "summary.csv").open() as handle:
+        summary = list(csv.DictReader(handle))
+    assert [row["seed"] for row in summary] == ["0", "1", "0", "1"]
+    assert [row["steps"] for row in summary] == ["100"] * 4 and all(row["final_eval"] for row in summary)
+    # interrupt: one run lost its last epoch (older checkpoint), one never got past its start
+    (sweep / study.runs[1].name / "checkpoints" / "latest.pt").unlink()
+    longer = load_study(write_study(tmp_path, grid={"tau": [0.01, 0.1]}, seeds=[0, 1],
+                                    set={**TINY, "epochs": 3}))
+    outcomes = run_sweep(longer, sweep, workers=1)
+    assert outcomes[longer.runs[1].name] == "trained"  # no checkpoint: started again
+    assert outcomes[longer.runs[0].name] == "resumed"  # checkpoint at epoch 2 of 3: continued
+    assert read_csv(sweep / longer.runs[0].name / "metrics.csv")["step"] == [50, 100, 150]
+    assert set(run_sweep(longer, sweep, workers=1).values()) == {"skipped"}
+
+
+def test_iqm_and_bootstrap_match_definitions() -> None:
+    assert iqm(np.array([1.0, 2, 3, 4, 5, 6, 7, 8])) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
+    assert iqm(np.array([0.0, 1, 2, 100])) == pytest.approx(1.5)
+    lo, hi = bootstrap_ci(np.random.default_rng(0).normal(10, 1, 200))
+    assert lo < 10 < hi and hi - lo == pytest.approx(2 * 1.96 / np.sqrt(200), rel=0.2)
+
+
+def test_plot_aggregates_a_sweep(tmp_path, capsys) -> None:
+    sweep = tmp_path / "sweep"
+    run_sweep(load_study(write_study(tmp_path, grid={"tau": [0.01, 0.1]}, seeds=[0, 1])), sweep, workers=1)
+    groups = load_groups([sweep])
+    assert set(groups) == {"tau=0.01", "tau=0.1"} and groups["tau=0.1"].returns.shape == (2, 2)
+    assert table(groups).count("\n") == 3
+    assert main(["plot", str(sweep), "--title", "tiny"]) == 0
+    assert (sweep / "tiny.png").stat().st_size > 1000 and "IQM" in (sweep / "tiny.md").read_text()
+    assert main(["sweep", str(tmp_path / "missing.json")]) == EXIT_USER_ERROR
+    assert "not found" in capsys.readouterr().err

@@ -40,7 +40,10 @@ class Study:
 
 
 def _label(values: dict[str, Any]) -> str:
-    return ",".join(f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in values.items()) or "base"
+    def text(value: Any) -> str:
+        return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+
+    return ",".join(f"{k}={text(v)}" for k, v in values.items()) or "base"
 
 
 def load_study(path: str | Path) -> Study:

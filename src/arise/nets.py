@@ -5,6 +5,7 @@ Hidden blocks are Linear -> ReLU -> [BatchNorm] -> [Dropout], the order the repo
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -312,3 +313,17 @@ def weighted_mse(prediction: torch.Tensor, target: torch.Tensor, weights: torch.
     """mean (prediction - target)^2, each term scaled by its importance weight when given (PER)."""
     squared = (prediction - target).square()
     return squared.mean() if weights is None else (weights * squared).mean()
+
+
+def flat_adam(net: nn.Module, lr: float, weight_decay: float = 0.0) -> FlatAdam:
+    """Flatten `net`'s parameters and return a FlatAdam over them."""
+    flat = flatten_parameters(net)
+    return FlatAdam(list(net.parameters()), flat, lr=lr, weight_decay=weight_decay)
+
+
+def target_copy(net: nn.Module) -> nn.Module:
+    """A frozen copy for soft updates: no gradients, eval mode (batch norm on running statistics),
+    flat parameters so that polyak_update is one kernel."""
+    target = copy.deepcopy(net).eval().requires_grad_(False)
+    flatten_parameters(target)
+    return target

@@ -14,7 +14,6 @@ epsilon-greedy. docs/deviations.md lists every departure from the paper and the 
 
 from __future__ import annotations
 
-import copy
 from typing import Any
 
 import numpy as np
@@ -24,13 +23,13 @@ from arise.buffers import Batch, range_normalize
 from arise.config import RunConfig
 from arise.nets import (
     DeterministicActor,
-    FlatAdam,
     LateActionCritic,
-    flatten_parameters,
+    flat_adam,
     is_plain,
     load_state_dicts,
     polyak_update,
     state_dicts,
+    target_copy,
     weighted_mse,
 )
 from arise.noise import epsilon_at, lr_factor, make_noise, noise_scale
@@ -54,14 +53,10 @@ class DDPG:
                                         config.dropout, init, config.final_layer_init).to(self.device)
         self.critic = LateActionCritic(obs_dim, act_dim, config.critic_layers, config.critic_batch_norm,
                                        config.dropout, init, config.final_layer_init).to(self.device)
-        self.actor_target = copy.deepcopy(self.actor).eval().requires_grad_(False)
-        self.critic_target = copy.deepcopy(self.critic).eval().requires_grad_(False)
-        for net in (self.actor, self.critic, self.actor_target, self.critic_target):
-            flatten_parameters(net)
-        self.actor_optimizer = FlatAdam(list(self.actor.parameters()), self.actor.flat_parameters,
-                                        lr=config.actor_learning_rate)
-        self.critic_optimizer = FlatAdam(list(self.critic.parameters()), self.critic.flat_parameters,
-                                         lr=config.critic_learning_rate, weight_decay=config.critic_weight_decay)
+        self.actor_target = target_copy(self.actor)
+        self.critic_target = target_copy(self.critic)
+        self.actor_optimizer = flat_adam(self.actor, config.actor_learning_rate)
+        self.critic_optimizer = flat_adam(self.critic, config.critic_learning_rate, config.critic_weight_decay)
         # Batch norm and dropout act differently in train and eval mode; plain MLPs need no switching.
         self._plain = is_plain(self.actor) and is_plain(self.critic)
         self._mode_matters = not self._plain

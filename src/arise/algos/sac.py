@@ -12,7 +12,6 @@ Exploration is the policy's own sampling; act(explore=False) returns tanh(mean).
 
 from __future__ import annotations
 
-import copy
 import math
 from typing import Any
 
@@ -25,10 +24,11 @@ from arise.nets import (
     FlatAdam,
     SquashedGaussianActor,
     TwinQCritic,
-    flatten_parameters,
+    flat_adam,
     load_state_dicts,
     polyak_update,
     state_dicts,
+    target_copy,
     weighted_mse,
 )
 from arise.noise import lr_factor
@@ -44,13 +44,9 @@ class SAC:
         init = torch.Generator().manual_seed(seed)
         self.actor = SquashedGaussianActor(obs_dim, act_dim, config.actor_layers, init).to(self.device)
         self.critic = TwinQCritic(obs_dim, act_dim, config.critic_layers, init).to(self.device)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        for net in (self.actor, self.critic, self.critic_target):
-            flatten_parameters(net)
-        self.actor_optimizer = FlatAdam(list(self.actor.parameters()), self.actor.flat_parameters,
-                                        lr=config.actor_learning_rate)
-        self.critic_optimizer = FlatAdam(list(self.critic.parameters()), self.critic.flat_parameters,
-                                         lr=config.critic_learning_rate, weight_decay=config.critic_weight_decay)
+        self.critic_target = target_copy(self.critic)
+        self.actor_optimizer = flat_adam(self.actor, config.actor_learning_rate)
+        self.critic_optimizer = flat_adam(self.critic, config.critic_learning_rate, config.critic_weight_decay)
         self.log_alpha = torch.tensor([math.log(config.initial_alpha)], device=self.device, requires_grad=True)
         self.alpha_optimizer = FlatAdam([self.log_alpha], self.log_alpha, lr=config.alpha_learning_rate)
         self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy

@@ -12,7 +12,6 @@ Exploration: mu(s) + N(0, sigma) in the [-1, 1] action space, clipped.
 
 from __future__ import annotations
 
-import copy
 from typing import Any
 
 import numpy as np
@@ -22,12 +21,12 @@ from arise.buffers import Batch
 from arise.config import RunConfig
 from arise.nets import (
     DeterministicActor,
-    FlatAdam,
     TwinQCritic,
-    flatten_parameters,
+    flat_adam,
     load_state_dicts,
     polyak_update,
     state_dicts,
+    target_copy,
     weighted_mse,
 )
 from arise.noise import lr_factor, noise_scale
@@ -45,14 +44,10 @@ class TD3:
         self.actor = DeterministicActor(obs_dim, act_dim, config.actor_layers, False, 0.0, init,
                                         config.final_layer_init).to(self.device)
         self.critic = TwinQCritic(obs_dim, act_dim, config.critic_layers, init).to(self.device)
-        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        for net in (self.actor, self.critic, self.actor_target, self.critic_target):
-            flatten_parameters(net)
-        self.actor_optimizer = FlatAdam(list(self.actor.parameters()), self.actor.flat_parameters,
-                                        lr=config.actor_learning_rate)
-        self.critic_optimizer = FlatAdam(list(self.critic.parameters()), self.critic.flat_parameters,
-                                         lr=config.critic_learning_rate, weight_decay=config.critic_weight_decay)
+        self.actor_target = target_copy(self.actor)
+        self.critic_target = target_copy(self.critic)
+        self.actor_optimizer = flat_adam(self.actor, config.actor_learning_rate)
+        self.critic_optimizer = flat_adam(self.critic, config.critic_learning_rate, config.critic_weight_decay)
         self.rng = np.random.default_rng(seed + 1)
         self.updates = 0
         self.last_actor_loss = 0.0

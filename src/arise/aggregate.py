@@ -4,6 +4,7 @@ at the final budget, as rliable computes them (Agarwal et al. 2021), for `arise 
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,7 +89,9 @@ def figure(groups: dict[str, Group], out: Path, title: str) -> Path:
         bands = np.array([bootstrap_ci(g.returns[:, i]) for i in range(g.returns.shape[1])])
         line = curves.plot(g.steps, mean, label=f"{label} (n={len(g.returns)})")[0]
         curves.fill_between(g.steps, bands[:, 0], bands[:, 1], color=line.get_color(), alpha=0.2)
-        loss = np.nanmean(g.critic_loss, axis=0)
+        with warnings.catch_warnings():  # warm-up epochs have no loss in any run
+            warnings.simplefilter("ignore", RuntimeWarning)
+            loss = np.nanmean(g.critic_loss, axis=0)
         losses.plot(g.loss_steps, loss, color=line.get_color(), linewidth=0.8)
     curves.set_title("evaluation return: mean and 95% bootstrap CI over seeds")
     losses.set_title("critic loss (mean over seeds)")

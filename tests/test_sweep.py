@@ -69,7 +69,7 @@ def test_plot_aggregates_a_sweep(tmp_path, capsys) -> None:
     run_sweep(load_study(write_study(tmp_path, grid={"tau": [0.01, 0.1]}, seeds=[0, 1])), sweep, workers=1)
     groups = load_groups([sweep])
     assert set(groups) == {"tau=0.01", "tau=0.1"} and groups["tau=0.1"].returns.shape == (2, 2)
-    assert table(groups).count("\n") == 3
+    assert table(groups).count("\n") == 3 and "mean over the run" in table(groups)
     assert main(["plot", str(sweep), "--title", "tiny"]) == 0
     assert (sweep / "tiny.png").stat().st_size > 1000 and "IQM" in (sweep / "tiny.md").read_text()
     assert main(["sweep", str(tmp_path / "missing.json")]) == EXIT_USER_ERROR

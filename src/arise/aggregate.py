@@ -69,14 +69,18 @@ def load_groups(paths: list[Path]) -> dict[str, Group]:
 
 
 def table(groups: dict[str, Group]) -> str:
-    """Markdown: per group, seeds, final mean and 95% CI, IQM and its 95% CI at the final budget."""
-    lines = ["| configuration | seeds | final return (mean, 95% CI) | IQM (95% CI) |", "|---|---|---|---|"]
+    """Markdown: per group, the final return (mean and IQM, 95% CIs) and the mean return over all
+    evaluations (the area under the learning curve: how fast it learnt), with its 95% CI."""
+    lines = ["| configuration | seeds | final return (mean, 95% CI) | final IQM (95% CI) "
+             "| mean over the run (95% CI) |", "|---|---|---|---|---|"]
     for label, g in groups.items():
-        final = g.returns[:, -1]
+        final, area = g.returns[:, -1], g.returns.mean(axis=1)
         lo, hi = bootstrap_ci(final)
         iqm_lo, iqm_hi = bootstrap_ci(final, iqm)
+        area_lo, area_hi = bootstrap_ci(area)
         lines.append(f"| {label} | {len(final)} | {final.mean():.1f} [{lo:.1f}, {hi:.1f}] | "
-                     f"{iqm(final):.1f} [{iqm_lo:.1f}, {iqm_hi:.1f}] |")
+                     f"{iqm(final):.1f} [{iqm_lo:.1f}, {iqm_hi:.1f}] | "
+                     f"{area.mean():.1f} [{area_lo:.1f}, {area_hi:.1f}] |")
     return "\n".join(lines)
 
 

@@ -74,3 +74,5 @@ def test_plot_aggregates_a_sweep(tmp_path, capsys) -> None:
     assert (sweep / "tiny.png").stat().st_size > 1000 and "IQM" in (sweep / "tiny.md").read_text()
     assert main(["sweep", str(tmp_path / "missing.json")]) == EXIT_USER_ERROR
     assert "not found" in capsys.readouterr().err
+    assert main(["plot", str(tmp_path)]) == EXIT_USER_ERROR
+    assert "neither a sweep directory" in capsys.readouterr().err

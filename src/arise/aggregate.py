@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from arise.errors import AriseError
 from arise.log import read_csv
 
 BOOTSTRAP_SAMPLES = 2000
@@ -47,11 +48,14 @@ def load_groups(paths: list[Path]) -> dict[str, Group]:
     """Run directories grouped by their sweep group (or alone); a sweep directory expands to its runs."""
     runs: list[tuple[str, Path]] = []
     for path in paths:
-        if (path / "study.json").is_file():
-            for name in json.loads((path / "study.json").read_text())["runs"]:
+        if (path / "sweep.json").is_file():
+            for name in json.loads((path / "sweep.json").read_text())["runs"]:
                 runs.append((name.rsplit(",seed=", 1)[0], path / name))
-        else:
+        elif (path / "metrics.csv").is_file():
             runs.append((path.name, path))
+        else:
+            raise AriseError(f"'{path}' is neither a sweep directory (sweep.json, written when a sweep "
+                             "finishes) nor a run directory (metrics.csv)")
     by_label: dict[str, list[dict[str, list[float]]]] = {}
     for label, run in runs:
         by_label.setdefault(label, []).append(read_csv(run / "metrics.csv"))

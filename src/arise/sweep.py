@@ -121,6 +121,6 @@ def write_summary(study: Study, sweep_dir: Path) -> Path:
             evals = [v for v in columns.get("eval/mean_return", []) if v == v]
             writer.writerow([run.name, run.group, run.config.seed, int(columns["step"][-1]) if evals else 0,
                              f"{evals[-1]:.6g}" if evals else "", f"{max(evals):.6g}" if evals else ""])
-    (sweep_dir / "study.json").write_text(json.dumps({"name": study.name, "runs": [r.name for r in study.runs]},
+    (sweep_dir / "sweep.json").write_text(json.dumps({"name": study.name, "runs": [r.name for r in study.runs]},
                                                      indent=2) + "\n")
     return path

@@ -74,9 +74,9 @@ def mean_by_key(records: list[dict[str, float]]) -> dict[str, float]:
 
 def network_tensors(agent: Algorithm) -> dict[str, np.ndarray]:
     """Every layer's weights and biases, e.g. 'actor/body.0.weight' (for the report's fig. 13)."""
-    tensors = {}
+    tensors, state = {}, agent.state_dict()
     for net in ("actor", "critic"):
-        for name, value in agent.state_dict().get(net, {}).items():
+        for name, value in state.get(net, {}).items():
             if name.endswith(("weight", "bias")):
                 tensors[f"{net}/{name}"] = value.detach().cpu().numpy()
     return tensors

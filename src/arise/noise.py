@@ -7,9 +7,12 @@ episode start). Schedules are pure functions of the epoch so they are trivially 
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from arise.config import RunConfig
 
 
 class NoiseProcess(Protocol):
@@ -99,3 +102,21 @@ def epsilon_at(epoch: int, initial: float, decay: float, threshold: int) -> floa
 def lr_factor(epoch: int, milestones: list[int], factor: float) -> float:
     """Learning-rate multiplier: `factor` once more at every milestone passed (§4.1.5)."""
     return factor ** sum(epoch >= m for m in milestones)
+
+
+class _SteppedOptimizer(Protocol):
+    lr: float
+
+
+def schedule_learning_rates(epoch: int, config: RunConfig, actor_optimizer: _SteppedOptimizer,
+                            critic_optimizer: _SteppedOptimizer) -> None:
+    """Both learning rates at this epoch: the configured rates times the milestone decay."""
+    factor = lr_factor(epoch, config.lr_decay_milestones, config.lr_decay_factor)
+    actor_optimizer.lr = config.actor_learning_rate * factor
+    critic_optimizer.lr = config.critic_learning_rate * factor
+
+
+def scheduled_noise_scale(epoch: int, config: RunConfig) -> float:
+    """noise_scale() with the config's initial scale, decay, decay form and threshold."""
+    return noise_scale(epoch, config.initial_noise_scale, config.noise_decay, config.noise_decay_form,
+                       config.noise_threshold)

@@ -32,7 +32,7 @@ from arise.nets import (
     target_copy,
     weighted_mse,
 )
-from arise.noise import epsilon_at, lr_factor, make_noise, noise_scale
+from arise.noise import epsilon_at, make_noise, schedule_learning_rates, scheduled_noise_scale
 
 ACTION_RANGE = 2.0  # actions live in [-1, 1] inside the algorithm
 
@@ -72,12 +72,9 @@ class DDPG:
         """Set the epoch-driven schedules: noise scale, epsilon, learning rates."""
         c = self.config
         self.epoch = epoch
-        self.noise_scale = noise_scale(epoch, c.initial_noise_scale, c.noise_decay, c.noise_decay_form,
-                                       c.noise_threshold)
+        self.noise_scale = scheduled_noise_scale(epoch, c)
         self.epsilon = epsilon_at(epoch, c.epsilon, c.epsilon_decay, c.noise_threshold)
-        factor = lr_factor(epoch, c.lr_decay_milestones, c.lr_decay_factor)
-        self.actor_optimizer.lr = c.actor_learning_rate * factor
-        self.critic_optimizer.lr = c.critic_learning_rate * factor
+        schedule_learning_rates(epoch, c, self.actor_optimizer, self.critic_optimizer)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:

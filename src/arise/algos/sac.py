@@ -31,7 +31,7 @@ from arise.nets import (
     target_copy,
     weighted_mse,
 )
-from arise.noise import lr_factor
+from arise.noise import schedule_learning_rates
 
 # networks and optimisers saved by name
 PARTS = ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer", "alpha_optimizer")
@@ -55,9 +55,7 @@ class SAC:
     def begin_epoch(self, epoch: int) -> None:
         c = self.config
         self.epoch = epoch
-        factor = lr_factor(epoch, c.lr_decay_milestones, c.lr_decay_factor)
-        self.actor_optimizer.lr = c.actor_learning_rate * factor
-        self.critic_optimizer.lr = c.critic_learning_rate * factor
+        schedule_learning_rates(epoch, c, self.actor_optimizer, self.critic_optimizer)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:

@@ -29,7 +29,7 @@ from arise.nets import (
     target_copy,
     weighted_mse,
 )
-from arise.noise import lr_factor, noise_scale
+from arise.noise import schedule_learning_rates, scheduled_noise_scale
 
 # networks and optimisers saved by name
 PARTS = ("actor", "critic", "actor_target", "critic_target", "actor_optimizer", "critic_optimizer")
@@ -56,11 +56,8 @@ class TD3:
     def begin_epoch(self, epoch: int) -> None:
         c = self.config
         self.epoch = epoch
-        self.noise_scale = noise_scale(epoch, c.initial_noise_scale, c.noise_decay, c.noise_decay_form,
-                                       c.noise_threshold)
-        factor = lr_factor(epoch, c.lr_decay_milestones, c.lr_decay_factor)
-        self.actor_optimizer.lr = c.actor_learning_rate * factor
-        self.critic_optimizer.lr = c.critic_learning_rate * factor
+        self.noise_scale = scheduled_noise_scale(epoch, c)
+        schedule_learning_rates(epoch, c, self.actor_optimizer, self.critic_optimizer)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:

@@ -81,7 +81,7 @@ def _sweep(args: argparse.Namespace) -> None:
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("runs") / "sweeps" / study.name
-    outcomes = run_sweep(study, out, args.workers)
+    outcomes = run_sweep(study, out, args.workers, args.ray)
     counts = {o: list(outcomes.values()).count(o) for o in sorted(set(outcomes.values()))}
     print(f"sweep {study.name}: {len(outcomes)} runs in {out} ({', '.join(f'{n} {o}' for o, n in counts.items())}); "
           f"summary {out / 'summary.csv'}")
@@ -174,7 +174,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "run directory; finished runs are skipped and unfinished ones resumed.")
     swp.add_argument("study", help="study file, e.g. configs/studies/batch-size.json")
     swp.add_argument("--out", help="sweep directory (default: runs/sweeps/NAME)")
-    swp.add_argument("--workers", type=int, help="parallel runs (default: one per core)")
+    swp.add_argument("--workers", type=int, help="parallel runs (default: one per core; with --ray: as many as the "
+                     "cluster has CPUs)")
+    swp.add_argument("--ray", metavar="ADDRESS", help="run the trials with Ray Tune on the cluster at ADDRESS "
+                     "(HOST:PORT, or 'auto' for a local one); needs pip install 'arise[ray]'; the sweep directory "
+                     "must be on a filesystem every node shares")
     swp.set_defaults(func=_sweep)
 
     plt_ = sub.add_parser("plot", help="curves with 95%% bootstrap bands, IQM table, across seeds",

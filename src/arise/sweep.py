@@ -5,7 +5,8 @@ STUDY.json:
      "grid": {"batch_size": [64, 128, 256]}, "seeds": [0, 1, 2]}
 Every run gets its own run directory (`<sweep>/<key=value,...>,seed=<s>/`) with its resolved config;
 `summary.csv` lists them all. Running the sweep again skips finished runs and resumes unfinished ones
-from their last checkpoint. Runs go to local processes, one per core by default.
+from their last checkpoint. Runs go to local processes, one per core by default, or to a Ray cluster
+(`sweep_ray.py`).
 """
 
 from __future__ import annotations
@@ -17,11 +18,14 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from arise import checkpoint
 from arise.config import RunConfig, read_json, validate
 from arise.errors import CheckpointError, ConfigError
+
+if TYPE_CHECKING:
+    from arise.train import EvaluationCallback
 
 STUDY_KEYS = {"name", "base", "set", "grid", "seeds", "description"}
 
@@ -79,7 +83,7 @@ def status(run_dir: Path, config: RunConfig) -> str:
     return "done" if saved["epoch"] >= config.epochs else "partial"
 
 
-def _execute(run: Run, sweep_dir: str) -> str:
+def execute(run: Run, sweep_dir: str, on_evaluation: EvaluationCallback | None = None) -> str:
     """One run in a worker process (torch on one thread: the workers share the cores)."""
     from arise.train import resume, train
 
@@ -88,23 +92,30 @@ def _execute(run: Run, sweep_dir: str) -> str:
     if state == "done":
         return "skipped"
     if state == "partial":
-        resume(run_dir, [f"epochs={run.config.epochs}"])  # the study may have grown
+        resume(run_dir, [f"epochs={run.config.epochs}"], on_evaluation)  # the study may have grown
         return "resumed"
     if run_dir.exists():  # started but never checkpointed: nothing worth keeping
         for child in sorted(run_dir.rglob("*"), reverse=True):
             child.unlink() if child.is_file() else child.rmdir()
-    train(run.config.model_copy(update={"threads": 1, "plot": "none"}), Path(sweep_dir), run.name)
+    train(run.config.model_copy(update={"threads": 1, "plot": "none"}), Path(sweep_dir), run.name, on_evaluation)
     return "trained"
 
 
-def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None) -> dict[str, str]:
+def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None, ray_address: str | None = None
+              ) -> dict[str, str]:
+    """Run every unfinished run of the study; returns each run's outcome (trained, resumed, skipped)."""
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    workers = workers or max(1, min(len(study.runs), os.cpu_count() or 1))
-    if workers == 1:
-        outcomes = [_execute(run, str(sweep_dir)) for run in study.runs]
+    if ray_address is not None:
+        from arise.sweep_ray import run_on_ray
+
+        outcomes = run_on_ray(study, sweep_dir.resolve(), ray_address, workers)
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            outcomes = list(pool.map(_execute, study.runs, [str(sweep_dir)] * len(study.runs)))
+        workers = workers or max(1, min(len(study.runs), os.cpu_count() or 1))
+        if workers == 1:
+            outcomes = [execute(run, str(sweep_dir)) for run in study.runs]
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                outcomes = list(pool.map(execute, study.runs, [str(sweep_dir)] * len(study.runs)))
     write_summary(study, sweep_dir)
     return {run.name: outcome for run, outcome in zip(study.runs, outcomes, strict=True)}
 

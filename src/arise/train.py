@@ -10,6 +10,7 @@ from __future__ import annotations
 import random
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -30,6 +31,9 @@ from arise.evaluate import Evaluation, evaluate
 from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog, truncate_csv
 from arise.runtime import configure
 
+# Called after every evaluation with (env step, result): sweeps report to Ray Tune, `arise tune` to Optuna
+# (which may stop the run by raising).
+EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
                      "save_buffer", "description"}
@@ -104,8 +108,9 @@ class Trainer:
     """Holds one run's pieces; `run()` executes it. Built fully (and so validated) before any
     file is written."""
 
-    def __init__(self, config: RunConfig, run_dir: Path) -> None:
+    def __init__(self, config: RunConfig, run_dir: Path, on_evaluation: EvaluationCallback | None = None) -> None:
         self.config = config
+        self.on_evaluation = on_evaluation
         self.device = check_device(config)
         configure(config.threads)
         seed_everything(config.seed)
@@ -283,7 +288,8 @@ class Trainer:
                 **self._learning_rates(),
             }
             last = epoch == c.epochs - 1
-            if (c.eval_interval and (epoch + 1) % c.eval_interval == 0) or last:
+            evaluated = bool(c.eval_interval and (epoch + 1) % c.eval_interval == 0) or last
+            if evaluated:
                 row.update(self._evaluate(epoch))
             self._log(row)
             progress.update(c.steps)
@@ -291,6 +297,8 @@ class Trainer:
                                  refresh=False)
             if (epoch + 1) % c.checkpoint_interval == 0 or last:
                 self.save_checkpoint(checkpoint.LATEST, epoch + 1)
+            if evaluated and self.on_evaluation is not None:  # after logging: a pruned run keeps this row
+                self.on_evaluation(self.step, self.result.evaluations[-1][1])
         progress.close()
 
     def _begin_episode(self, seed: int | None = None) -> None:
@@ -351,7 +359,8 @@ class Trainer:
             self.tensorboard.write(row, self.step)
 
 
-def resume(run_dir: Path, overrides: list[str] | None = None) -> TrainResult:
+def resume(run_dir: Path, overrides: list[str] | None = None,
+           on_evaluation: EvaluationCallback | None = None) -> TrainResult:
     """Continue a run from its latest checkpoint, in the same directory (`arise train --resume`).
     Overrides may change how long it runs (epochs) or how it logs, not what it learns."""
     from arise.config import load
@@ -363,12 +372,13 @@ def resume(run_dir: Path, overrides: list[str] | None = None) -> TrainResult:
     if changed:
         raise ConfigError(f"--resume cannot change {', '.join(sorted(changed))}: only "
                           f"{', '.join(sorted(RESUMABLE_CHANGES))}; start a new run instead")
-    trainer = Trainer(config, run_dir)
+    trainer = Trainer(config, run_dir, on_evaluation)
     return trainer.run(resume=payload)
 
 
-def train(config: RunConfig, runs_root: Path = Path("runs"), name: str | None = None) -> TrainResult:
+def train(config: RunConfig, runs_root: Path = Path("runs"), name: str | None = None,
+          on_evaluation: EvaluationCallback | None = None) -> TrainResult:
     """Validate everything, then run. Errors before the loop leave no files behind."""
     run_dir = new_run_dir(config, runs_root, name)
-    trainer = Trainer(config, run_dir)
+    trainer = Trainer(config, run_dir, on_evaluation)
     return trainer.run()

@@ -1,4 +1,4 @@
-"""`arise train|evaluate|random|explore|render|envs`: the command line.
+"""`arise train|evaluate|random|explore|render|sweep|tune|plot|envs`: the command line.
 
 User errors (AriseError) print one line and exit with code 2; `--debug` shows the traceback.
 """
@@ -85,6 +85,21 @@ def _sweep(args: argparse.Namespace) -> None:
     counts = {o: list(outcomes.values()).count(o) for o in sorted(set(outcomes.values()))}
     print(f"sweep {study.name}: {len(outcomes)} runs in {out} ({', '.join(f'{n} {o}' for o, n in counts.items())}); "
           f"summary {out / 'summary.csv'}")
+
+
+def _tune(args: argparse.Namespace) -> None:
+    from arise.tune import load_search, run_search
+
+    search = load_search(args.search)
+    out = Path(args.out) if args.out else Path("runs") / "tune" / search.name
+    study = run_search(search, out, args.storage, args.trials)
+    states = [t.state.name.lower() for t in study.trials]
+    counts = ", ".join(f"{states.count(s)} {s}" for s in sorted(set(states)))
+    print(f"tune {search.name}: {len(states)} trials in the study ({counts}); run directories in {out}")
+    if (out / "best.json").exists():
+        best = study.best_trial
+        print(f"best: trial {best.number}, {search.objective} eval return {best.value:.4g}; "
+              f"config {out / 'best-config.json'} (arise train {out / 'best-config.json'})")
 
 
 def _plot(args: argparse.Namespace) -> None:
@@ -180,6 +195,16 @@ def build_parser() -> argparse.ArgumentParser:
                      "(HOST:PORT, or 'auto' for a local one); needs pip install 'arise[ray]'; the sweep directory "
                      "must be on a filesystem every node shares")
     swp.set_defaults(func=_sweep)
+
+    tun = sub.add_parser("tune", help="hyperparameter search with Optuna (TPE, median pruning)",
+                         description="Search SEARCH.json's space (base, set, space, trials, objective, pruner); "
+                         "each trial is a run directory; the study lives in a database several machines may share.")
+    tun.add_argument("search", help="search file, e.g. configs/search/ddpg-pendulum.json")
+    tun.add_argument("--trials", type=int, help="trials to add to the study this time (default: the file's)")
+    tun.add_argument("--storage", metavar="URL", help="Optuna storage URL shared by every machine, e.g. "
+                     "postgresql://user@host/db (default: sqlite:///OUT/study.db)")
+    tun.add_argument("--out", help="where trial run directories go (default: runs/tune/NAME)")
+    tun.set_defaults(func=_tune)
 
     plt_ = sub.add_parser("plot", help="curves with 95%% bootstrap bands, IQM table, across seeds",
                           description="Aggregate sweep directories or run directories: learning curves per "

@@ -183,7 +183,7 @@ def preset_names() -> list[str]:
     root = resources.files(PRESET_PACKAGE)
     names = []
     for algo_dir in root.iterdir():
-        if algo_dir.is_dir() and algo_dir.name != "studies":  # studies are sweeps, not run configs
+        if algo_dir.is_dir() and algo_dir.name not in ("studies", "search"):  # sweeps and searches, not runs
             names += [f"{algo_dir.name}/{f.name[:-5]}" for f in algo_dir.iterdir() if f.name.endswith(".json")]
     return sorted(names)
 

@@ -1,0 +1,208 @@
+"""`arise tune SEARCH.json`: hyperparameter search with Optuna (TPE sampler, median pruning).
+
+SEARCH.json:
+    {"name": "ddpg-pendulum", "base": "ddpg/pendulum", "set": {"epochs": 30},
+     "space": {"actor_learning_rate": {"low": 1e-4, "high": 1e-2, "log": true},
+               "batch_size": {"choices": [64, 128, 256]},
+               "warm_up": {"low": 0, "high": 5000, "step": 1000}},
+     "trials": 20, "objective": "mean", "seed": 0,
+     "pruner": {"startup_trials": 5, "warmup_evaluations": 2}}
+`startup_trials` are sampled at random and never pruned, before TPE and the median pruner take over;
+`warmup_evaluations` are the evaluations each trial makes before it may be pruned.
+A range with integer bounds (and step) samples integers; `choices` may hold any JSON values (lists too).
+Every trial is a normal run directory `<out>/trial-<number>`. The objective is the final evaluation's
+mean return ("final") or the mean over all of the run's evaluations ("mean", the area under the
+learning curve: it rewards learning sooner and is less noisy); the pruner sees the same statistic
+after every evaluation (its steps count evaluations: 0, 1, 2...). The study lives in the storage URL
+(SQLite by default); give several machines the same database URL (e.g. postgresql://...) and they
+share one study.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from arise.config import RunConfig, dump, read_json, validate
+from arise.errors import AriseError, ConfigError
+from arise.evaluate import Evaluation
+
+SEARCH_KEYS = {"name", "base", "set", "space", "trials", "objective", "seed", "pruner", "description"}
+PRUNER_KEYS = {"startup_trials", "warmup_evaluations"}
+OBJECTIVES = ("final", "mean")
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One searched key: a float/int range or a list of choices."""
+
+    name: str
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    step: float | None = None
+    choices: list[Any] = field(default_factory=list)
+
+    @property
+    def integer(self) -> bool:
+        bounds = [self.low, self.high] + ([self.step] if self.step is not None else [])
+        return all(isinstance(v, int) and not isinstance(v, bool) for v in bounds)
+
+    def suggest(self, trial: Any) -> Any:
+        if self.choices:  # Optuna stores plain scalars: lists travel as JSON text
+            encoded = [json.dumps(c) for c in self.choices]
+            return json.loads(trial.suggest_categorical(self.name, encoded))
+        if self.integer:
+            return trial.suggest_int(self.name, self.low, self.high, step=self.step or 1, log=self.log)
+        return trial.suggest_float(self.name, self.low, self.high, step=self.step, log=self.log)
+
+    def distribution(self) -> Any:
+        """The Optuna distribution `suggest` draws from (to add known trials to a study)."""
+        import optuna.distributions as d
+
+        if self.choices:
+            return d.CategoricalDistribution([json.dumps(c) for c in self.choices])
+        if self.integer:
+            return d.IntDistribution(self.low, self.high, step=self.step or 1, log=self.log)
+        return d.FloatDistribution(self.low, self.high, step=self.step, log=self.log)
+
+
+@dataclass(frozen=True)
+class Search:
+    name: str
+    base: dict[str, Any]
+    space: list[Dimension]
+    trials: int
+    objective: str
+    seed: int
+    startup_trials: int
+    warmup_evaluations: int
+
+    def config(self, values: dict[str, Any]) -> RunConfig:
+        return validate({**self.base, **values}, source=f"search {self.name} with {values}")
+
+
+def _dimension(name: str, spec: Any, source: str) -> Dimension:
+    if not isinstance(spec, dict) or not ({"choices"} <= set(spec) or {"low", "high"} <= set(spec)):
+        raise ConfigError(f"{source}: space '{name}' needs {{\"low\": .., \"high\": ..}} (optional \"log\", "
+                          "\"step\") or {\"choices\": [..]}")
+    unknown = set(spec) - {"low", "high", "log", "step", "choices"}
+    if unknown:
+        raise ConfigError(f"{source}: space '{name}' has unknown keys {sorted(unknown)}; use low, high, log, step "
+                          "or choices")
+    if "choices" in spec:
+        if not isinstance(spec["choices"], list) or not spec["choices"]:
+            raise ConfigError(f"{source}: space '{name}' choices must be a non-empty list")
+        return Dimension(name, choices=spec["choices"])
+    low, high = spec["low"], spec["high"]
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (low, high)) or low >= high:
+        raise ConfigError(f"{source}: space '{name}' needs numbers low < high (got {low!r}, {high!r})")
+    if spec.get("log") and low <= 0:
+        raise ConfigError(f"{source}: space '{name}' is log-scaled, so low must be > 0 (got {low!r})")
+    return Dimension(name, low, high, bool(spec.get("log", False)), spec.get("step"))
+
+
+def load_search(path: str | Path) -> Search:
+    """Read and check a search file; the base config and every range end and choice are validated."""
+    spec = read_json(path)
+    unknown = set(spec) - SEARCH_KEYS
+    if unknown:
+        raise ConfigError(f"{path}: unknown search keys {sorted(unknown)}; a search has {sorted(SEARCH_KEYS)}")
+    if not {"name", "base", "space"} <= set(spec) or not spec["space"]:
+        raise ConfigError(f"{path}: a search needs 'name', 'base' (a preset or config file) and a non-empty 'space'")
+    objective = spec.get("objective", "mean")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"{path}: objective must be one of {', '.join(OBJECTIVES)} (got {objective!r})")
+    pruner = spec.get("pruner", {})
+    if set(pruner) - PRUNER_KEYS:
+        raise ConfigError(f"{path}: unknown pruner keys {sorted(set(pruner) - PRUNER_KEYS)}; use "
+                          f"{sorted(PRUNER_KEYS)}")
+    space = [_dimension(name, s, str(path)) for name, s in spec["space"].items()]
+    search = Search(spec["name"], {**read_json(spec["base"]), **spec.get("set", {})}, space,
+                    int(spec.get("trials", 20)), objective, int(spec.get("seed", 0)),
+                    int(pruner.get("startup_trials", 5)), int(pruner.get("warmup_evaluations", 1)))
+    search.config({})
+    for dim in space:  # an unknown key or an out-of-range value fails now, not in trial 7
+        for value in dim.choices or [dim.low, dim.high]:
+            search.config({dim.name: value})
+    return search
+
+
+class _Reporter:
+    """Feeds each evaluation's objective statistic to the trial; raises TrialPruned when Optuna says so."""
+
+    def __init__(self, trial: Any, objective: str) -> None:
+        self.trial, self.objective, self.returns = trial, objective, []
+
+    @property
+    def value(self) -> float:
+        if not self.returns:
+            raise AriseError("the run ended without an evaluation; set eval_interval so that it evaluates")
+        return self.returns[-1] if self.objective == "final" else sum(self.returns) / len(self.returns)
+
+    def __call__(self, step: int, evaluation: Evaluation) -> None:
+        import optuna
+
+        self.returns.append(evaluation.mean)
+        self.trial.report(self.value, len(self.returns) - 1)
+        if self.trial.should_prune():
+            raise optuna.TrialPruned(f"env step {step}: {self.value:.4g} is below the median of earlier trials")
+
+
+def open_study(search: Search, storage: str) -> Any:
+    import optuna
+
+    sampler = optuna.samplers.TPESampler(seed=search.seed, n_startup_trials=search.startup_trials)
+    # Trials report at steps 0, 1, 2... (one per evaluation), so warm-up counts evaluations.
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=search.startup_trials,
+                                         n_warmup_steps=search.warmup_evaluations)
+    try:
+        return optuna.create_study(study_name=search.name, storage=storage, sampler=sampler, pruner=pruner,
+                                   direction="maximize", load_if_exists=True)
+    except Exception as error:  # a bad URL, a missing database driver, an unreachable server: all one line
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise AriseError(f"cannot open the study storage {storage!r} ({reason}); give a database URL such as "
+                         "sqlite:///runs/tune/study.db or postgresql://user@host/db (with its driver installed)"
+                         ) from None
+
+
+def run_search(search: Search, out: Path, storage: str | None = None, trials: int | None = None) -> Any:
+    """Run `trials` more trials of the search (sharing the study in `storage`); returns the Optuna study."""
+    try:
+        import optuna
+    except ImportError:
+        raise AriseError("arise tune needs Optuna: pip install 'arise[tune]'") from None
+    from arise.train import train
+
+    out.mkdir(parents=True, exist_ok=True)
+    storage = storage or f"sqlite:///{(out / 'study.db').resolve()}"
+    study = open_study(search, storage)
+
+    def objective(trial: optuna.Trial) -> float:
+        values = {dim.name: dim.suggest(trial) for dim in search.space}
+        config = search.config(values)
+        reporter = _Reporter(trial, search.objective)
+        trial.set_user_attr("run_dir", str(out / f"trial-{trial.number}"))
+        train(config, out, f"trial-{trial.number}", on_evaluation=reporter)
+        return reporter.value
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study.optimize(objective, n_trials=trials or search.trials, catch=(AriseError,))
+    write_best(search, study, out)
+    return study
+
+
+def write_best(search: Search, study: Any, out: Path) -> Path | None:
+    """`best.json` (trial, value, params) and `best-config.json`, a config `arise train` takes as is."""
+    try:
+        best = study.best_trial
+    except ValueError:  # no trial has completed yet
+        return None
+    values = {dim.name: json.loads(best.params[dim.name]) if dim.choices else best.params[dim.name]
+              for dim in search.space}
+    (out / "best.json").write_text(json.dumps({"trial": best.number, "value": best.value, "params": values,
+                                               "run_dir": best.user_attrs.get("run_dir")}, indent=2) + "\n")
+    dump(search.config(values), out / "best-config.json")
+    return out / "best-config.json"

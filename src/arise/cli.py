@@ -1,4 +1,4 @@
-"""`arise train|evaluate|random|explore|render|sweep|tune|plot|envs`: the command line.
+"""`arise train|evaluate|random|explore|render|export|walk|sweep|tune|plot|envs`: the command line.
 
 User errors (AriseError) print one line and exit with code 2; `--debug` shows the traceback.
 """
@@ -73,6 +73,28 @@ def _render(args: argparse.Namespace) -> None:
     recording = record_episode(agent, config.env, Path(args.out), seed=args.seed if args.seed is not None
                                else config.seed, fps=args.fps, max_steps=args.max_steps,
                                frame_skip=args.frame_skip)
+    print(recording.summary())
+
+
+def _export(args: argparse.Namespace) -> None:
+    from arise.policy import export
+
+    out = Path(args.out)
+    policy = export(args.run, out, f"{args.checkpoint}.pt")
+    trained = policy["trained"]
+    print(f"policy {out} ({out.stat().st_size / 1e3:.0f} kB): {policy['config']['algorithm']} on "
+          f"{policy['config']['env']} after {trained['env_steps']} env steps (best evaluation so far "
+          f"{trained['best_eval']:.1f})")
+
+
+def _walk(args: argparse.Namespace) -> None:
+    from arise.evaluate import load_agent
+    from arise.policy import shipped
+    from arise.video import record_episode
+
+    config, agent = load_agent(shipped(args.body))
+    recording = record_episode(agent, config.env, Path(args.out), seed=args.seed, fps=args.fps,
+                               max_steps=args.max_steps, frame_skip=args.frame_skip, size=args.size)
     print(recording.summary())
 
 
@@ -183,6 +205,26 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--max-steps", type=int, default=1000)
     ren.add_argument("--frame-skip", type=int, default=1, help="keep every Nth frame (smaller files)")
     ren.set_defaults(func=_render)
+
+    exp = sub.add_parser("export", help="write a run's policy (actor only, ~0.5 MB) to a file",
+                         description="Keep only what acting needs (actor, observation statistics, temperature) "
+                         "from a run's checkpoint; arise evaluate and render read the file like a run.")
+    exp.add_argument("run", help="run directory or checkpoint file")
+    exp.add_argument("--out", required=True, help="policy file to write (.pt)")
+    exp.add_argument("--checkpoint", choices=["latest", "best"], default="best")
+    exp.set_defaults(func=_export)
+
+    walk = sub.add_parser("walk", help="render the shipped humanoid policy to a GIF (no arguments needed)",
+                          description="Record one deterministic episode of a policy shipped with arise.")
+    walk.add_argument("--body", default="humanoid-mujoco", help="which shipped policy (default: humanoid-mujoco)")
+    walk.add_argument("--out", default="walk.gif", help="GIF or MP4 to write (default: walk.gif)")
+    walk.add_argument("--seed", type=int, default=0)
+    walk.add_argument("--max-steps", type=int, default=1000)
+    walk.add_argument("--frame-skip", type=int, default=3, help="keep every Nth frame (default 3: a small GIF)")
+    walk.add_argument("--size", type=int, default=240, help="longer side of the frames in pixels (default 240)")
+    walk.add_argument("--fps", type=int, default=22, help="frames per second (default 22: real time with "
+                      "--frame-skip 3 on Humanoid-v5's 15 ms steps)")
+    walk.set_defaults(func=_walk)
 
     swp = sub.add_parser("sweep", help="run a study: a grid of overrides x seeds, resumable",
                          description="Run every configuration of STUDY.json (base, set, grid, seeds) in its own "

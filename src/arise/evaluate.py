@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -76,11 +77,14 @@ def evaluate(agent: Algorithm, env: gym.Env, episodes: int, seed: int,
     return Evaluation([run_episode(agent, env, seed + EVAL_SEED_OFFSET + i, tracker) for i in range(episodes)])
 
 
-def load_agent(path: str, which: str = "latest.pt") -> tuple[RunConfig, Algorithm]:
-    """The config and agent stored in a checkpoint (file or run directory), on the CPU."""
+def load_agent(path: str | Path, which: str = "latest.pt") -> tuple[RunConfig, Algorithm]:
+    """The config and agent stored in a checkpoint (file or run directory) or a policy file, on the CPU."""
     payload = checkpoint.load(path, which)
     config = validate({**payload["config"], "device": "cpu", "load_weights": False, "weights_path": None,
                        "train": True}, source=f"config stored in {path}")
     agent = make_algorithm(config, payload["obs_dim"], payload["act_dim"], config.seed)
-    agent.load_state_dict(payload["agent"])
+    state = payload["agent"]
+    if payload.get("kind") == "policy":  # acting parts only (policy.py): the rest stays freshly built
+        state = {**agent.state_dict(), **state}
+    agent.load_state_dict(state)
     return config, agent

@@ -36,8 +36,9 @@ class Recording:
 
 
 def record_episode(agent: Algorithm, env_name: str, out: Path, seed: int, fps: int = 30,
-                   max_steps: int = 1000, frame_skip: int = 1) -> Recording:
-    """Write a GIF or MP4 (by suffix) of one deterministic episode from a fresh env."""
+                   max_steps: int = 1000, frame_skip: int = 1, size: int | None = None) -> Recording:
+    """Write a GIF or MP4 (by suffix) of one deterministic episode from a fresh env; `size` caps the
+    frames' longer side in pixels (smaller files)."""
     if out.suffix not in FORMATS:
         raise AriseError(f"cannot write '{out}': use a {' or '.join(FORMATS)} file name")
     env = make_env(env_name, render_mode="rgb_array")
@@ -59,15 +60,20 @@ def record_episode(agent: Algorithm, env_name: str, out: Path, seed: int, fps: i
                 break
     finally:
         env.close()
-    write_frames([np.asarray(f) for f in frames if f is not None], out, fps)
+    write_frames([np.asarray(f) for f in frames if f is not None], out, fps, size)
     return Recording(out, total, length, bool(terminated), tracker.finish())
 
 
-def write_frames(frames: list[np.ndarray], out: Path, fps: int) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if out.suffix == ".gif":
-        from PIL import Image  # Pillow comes with matplotlib
+def write_frames(frames: list[np.ndarray], out: Path, fps: int, size: int | None = None) -> None:
+    from PIL import Image  # Pillow comes with matplotlib
 
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if size is not None and frames and max(frames[0].shape[:2]) > size:
+        height, width = frames[0].shape[:2]
+        scale = size / max(height, width)
+        shape = (max(2, round(width * scale / 2) * 2), max(2, round(height * scale / 2) * 2))  # even, for MP4
+        frames = [np.asarray(Image.fromarray(f).resize(shape, Image.Resampling.LANCZOS)) for f in frames]
+    if out.suffix == ".gif":
         images = [Image.fromarray(frame) for frame in frames]
         images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     else:

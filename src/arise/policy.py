@@ -1,0 +1,46 @@
+"""Policy files: the part of a checkpoint that acts (the actor, its observation statistics, SAC's
+temperature), without critics, targets or optimisers; a few hundred kB, small enough to ship.
+
+`arise export RUN --out FILE` writes one; `arise evaluate|render FILE` and `arise walk` read them.
+The shipped ones live in `arise/policies/<body>.pt`.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from arise import checkpoint
+from arise.errors import AriseError
+
+POLICY_KIND = "policy"
+POLICY_PACKAGE = "arise.policies"
+LEARNING_ONLY = ("critic", "optimizer", "target")  # state-dict keys acting never reads
+
+
+def acting_state(agent_state: dict[str, Any]) -> dict[str, Any]:
+    return {key: value for key, value in agent_state.items() if not any(word in key for word in LEARNING_ONLY)}
+
+
+def export(source: str | Path, out: Path, which: str = checkpoint.BEST) -> dict[str, Any]:
+    """Write the acting part of a run's checkpoint (file or run directory) to `out`; returns the payload."""
+    payload = checkpoint.load(source, which)
+    if payload.get("kind") == POLICY_KIND:
+        raise AriseError(f"'{source}' is already a policy file")
+    policy = {"kind": POLICY_KIND, "config": payload["config"], "obs_dim": payload["obs_dim"],
+              "act_dim": payload["act_dim"], "agent": acting_state(payload["agent"]),
+              "trained": {"env_steps": payload.get("step"), "epoch": payload.get("epoch"),
+                          "best_eval": payload.get("progress", {}).get("best_eval"),
+                          "elapsed_s": payload.get("progress", {}).get("elapsed_s")}}
+    checkpoint.save(policy, out)
+    return policy
+
+
+def shipped(body: str) -> Path:
+    """The policy file shipped for `body`, or a one-line error listing the bodies that have one."""
+    root = resources.files(POLICY_PACKAGE)
+    names = sorted(f.name.removesuffix(".pt") for f in root.iterdir() if f.name.endswith(".pt"))
+    if body not in names:
+        raise AriseError(f"no policy is shipped for '{body}'; shipped: {', '.join(names) or 'none'}")
+    return Path(str(root.joinpath(f"{body}.pt")))

@@ -1,0 +1,56 @@
+"""Policy files (the acting part of a checkpoint) and `arise walk` with the shipped policy."""
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from arise.cli import EXIT_USER_ERROR, main
+from arise.config import validate
+from arise.evaluate import load_agent
+from arise.policy import shipped
+from arise.train import train
+from tests.test_train import TINY
+
+
+@pytest.mark.parametrize("algorithm", ["ddpg", "sac"])
+def test_exported_policy_acts_exactly_as_the_checkpoint(tmp_path, algorithm, capsys) -> None:
+    run = train(validate({**TINY, "algorithm": algorithm, "obs_normalization": True}), tmp_path, "run").run_dir
+    out = tmp_path / "policy.pt"
+    assert main(["export", str(run), "--out", str(out), "--checkpoint", "latest"]) == 0
+    assert "after 300 env steps" in capsys.readouterr().out
+    full = (run / "checkpoints" / "latest.pt").stat().st_size
+    assert out.stat().st_size < full / 2  # no critics, targets or optimiser moments
+    _, from_checkpoint = load_agent(run, "latest.pt")
+    _, from_policy = load_agent(out)
+    observations = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32) * 3
+    for obs in observations:  # the same deterministic action, normalisation included
+        np.testing.assert_array_equal(from_policy.act(obs, explore=False), from_checkpoint.act(obs, explore=False))
+    assert main(["evaluate", str(out), "--episodes", "1"]) == 0
+    assert main(["export", str(out), "--out", str(tmp_path / "again.pt")]) == EXIT_USER_ERROR
+    assert "already a policy file" in capsys.readouterr().err
+
+
+def test_walk_renders_the_shipped_humanoid(tmp_path, capsys) -> None:
+    out = tmp_path / "walk.gif"
+    assert main(["walk", "--out", str(out), "--max-steps", "30"]) == 0
+    assert str(out) in capsys.readouterr().out
+    with Image.open(out) as gif:
+        assert gif.n_frames >= 10 and max(gif.size) == 240
+    assert main(["walk", "--body", "pendulum", "--out", str(out)]) == EXIT_USER_ERROR
+    assert "no policy is shipped for 'pendulum'; shipped: humanoid-mujoco" in capsys.readouterr().err
+
+
+def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> None:
+    """Random actions fall after ~25 steps on Humanoid-v5 (docs/results.md); the shipped policy must
+    do much better deterministically. Raised as the shipped policy improves."""
+    from arise.bodies import EpisodeTracker, make_probe
+    from arise.envs import make_env
+    from arise.evaluate import evaluate
+
+    config, agent = load_agent(shipped("humanoid-mujoco"))
+    env = make_env(config.env)
+    try:
+        result = evaluate(agent, env, 3, seed=0, tracker=EpisodeTracker(make_probe(env)))
+    finally:
+        env.close()
+    assert result.mean_length >= 80 and result.mean >= 400

@@ -72,6 +72,10 @@ def test_plot_aggregates_a_sweep(tmp_path, capsys) -> None:
     assert table(groups).count("\n") == 3 and "mean over the run" in table(groups)
     assert main(["plot", str(sweep), "--title", "tiny"]) == 0
     assert (sweep / "tiny.png").stat().st_size > 1000 and "IQM" in (sweep / "tiny.md").read_text()
+    # a second sweep beside it (e.g. a tuned config against the preset): groups named after their sweeps
+    other = tmp_path / "other"
+    run_sweep(load_study(write_study(tmp_path, seeds=[0])), other, workers=1)
+    assert set(load_groups([sweep, other])) == {"sweep: tau=0.01", "sweep: tau=0.1", "other"}
     assert main(["sweep", str(tmp_path / "missing.json")]) == EXIT_USER_ERROR
     assert "not found" in capsys.readouterr().err
     assert main(["plot", str(tmp_path)]) == EXIT_USER_ERROR

@@ -45,12 +45,17 @@ class Group:
 
 
 def load_groups(paths: list[Path]) -> dict[str, Group]:
-    """Run directories grouped by their sweep group (or alone); a sweep directory expands to its runs."""
+    """Run directories grouped by their sweep group (or alone); a sweep directory expands to its runs.
+    With several sweeps their groups are told apart by the sweep directory's name."""
     runs: list[tuple[str, Path]] = []
+    several = sum((path / "sweep.json").is_file() for path in paths) > 1
     for path in paths:
         if (path / "sweep.json").is_file():
             for name in json.loads((path / "sweep.json").read_text())["runs"]:
-                runs.append((name.rsplit(",seed=", 1)[0], path / name))
+                group = name.rsplit(",seed=", 1)[0]
+                if several:
+                    group = path.name if group == "base" else f"{path.name}: {group}"
+                runs.append((group, path / name))
         elif (path / "metrics.csv").is_file():
             runs.append((path.name, path))
         else:

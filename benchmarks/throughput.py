@@ -9,7 +9,8 @@ extra: pip install -e '.[bench]'.
     python benchmarks/throughput.py [--steps 1000] [--cases ddpg-report td3 sac]
 
 Cases: ddpg-report (Table 1 on `humanoid`; SB3 has no batch norm and one learning rate, so its nets
-are plain), td3 and sac (their presets on `humanoid-mujoco`).
+are plain), td3 and sac (their presets on `humanoid-mujoco`), and td3-bf16 / sac-bf16 (the same with
+arise's `precision: bf16`; SB3 stays float32).
 """
 
 from __future__ import annotations
@@ -26,13 +27,17 @@ from arise.config import RunConfig, load
 from arise.envs import make_env, resolve
 from arise.train import Trainer
 
-CASES = {"ddpg-report": "ddpg/report", "td3": "td3/humanoid-mujoco", "sac": "sac/humanoid-mujoco"}
+# case: (preset, arise-only overrides); SB3 always runs float32
+CASES = {"ddpg-report": ("ddpg/report", []), "td3": ("td3/humanoid-mujoco", []),
+         "sac": ("sac/humanoid-mujoco", []), "td3-bf16": ("td3/humanoid-mujoco", ["precision=bf16"]),
+         "sac-bf16": ("sac/humanoid-mujoco", ["precision=bf16"])}
 
 
-def bench_config(preset: str, steps: int) -> RunConfig:
+def bench_config(case: str, steps: int) -> RunConfig:
+    preset, overrides = CASES[case]
     return load(preset, ["device=cpu", "plot=none", "threads=1", f"steps={steps}", "epochs=2", f"warm_up={steps}",
                          "random_warm_up=true", "eval_interval=0", "eval_episodes=1", "reset=false",
-                         "buffer_size=100000"])
+                         "buffer_size=100000", *overrides])
 
 
 def arise_sps(config: RunConfig) -> tuple[float, Trainer]:
@@ -86,11 +91,11 @@ def sb3_sps(case: str, config: RunConfig) -> float:
               "tau": config.tau, "gamma": config.gamma, "train_freq": 1, "gradient_steps": 1, "seed": 0,
               "device": "cpu", "policy_kwargs": {"net_arch": {"pi": config.actor_layers, "qf": config.critic_layers}}}
     std = 2.0 * config.sigma * config.initial_noise_scale
-    if case == "ddpg-report":
+    if case.startswith("ddpg"):
         noise = OrnsteinUhlenbeckActionNoise(np.zeros(act_dim), std * np.ones(act_dim), theta=config.theta,
                                              dt=config.ou_dt)
         model = DDPG("MlpPolicy", env, learning_rate=config.critic_learning_rate, action_noise=noise, **common)
-    elif case == "td3":
+    elif case.startswith("td3"):
         model = TD3("MlpPolicy", env, learning_rate=config.critic_learning_rate, policy_delay=config.policy_delay,
                     target_policy_noise=config.target_noise, target_noise_clip=config.target_noise_clip,
                     action_noise=NormalActionNoise(np.zeros(act_dim), std * np.ones(act_dim)), **common)
@@ -108,7 +113,7 @@ def main() -> None:
     torch.set_num_threads(1)
     rows = []
     for case in args.cases:
-        config = bench_config(CASES[case], args.steps)
+        config = bench_config(case, args.steps)
         ours, trainer = arise_sps(config)
         update_ms, env_ms = bare_costs(trainer, config)
         peer = sb3_sps(case, config)

@@ -94,9 +94,10 @@ def test_checkpoint_round_trip_gives_identical_behaviour(tmp_path, make) -> None
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
 @pytest.mark.parametrize("algorithm", ["td3", "sac"])
-def test_solves_pendulum_within_20k_steps(tmp_path, algorithm: str) -> None:
-    config = load(f"{algorithm}/pendulum", ["plot=none", "seed=0"])
+def test_solves_pendulum_within_20k_steps(tmp_path, algorithm: str, precision: str) -> None:
+    config = load(f"{algorithm}/pendulum", ["plot=none", "seed=0", f"precision={precision}"])
     result = train(config, tmp_path, algorithm)
     assert config.total_steps <= 20_000
     assert result.best_eval >= -200.0, [round(e.mean) for _, e in result.evaluations]

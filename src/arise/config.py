@@ -114,6 +114,10 @@ class RunConfig(BaseModel):
                               "--resume continues exactly (large: obs_dim x buffer size).")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
+    precision: Literal["fp32", "bf16"] = Field(
+        "fp32", description="bf16 (td3, sac): hidden layers multiply in bfloat16 during updates (AMX / AVX-512 "
+        "BF16 CPUs: ~3x faster matrix products); weights, optimiser, output layers, losses and acting stay "
+        "float32.")
     max_nonfinite: int = Field(10, ge=0, description="NaN/inf observations or rewards tolerated (each "
                                "dropped, the env reset) before the run stops.")
 
@@ -142,6 +146,9 @@ class RunConfig(BaseModel):
         if not self.train and not self.load_weights:
             raise ValueError("train is false but load_weights is false: there is nothing to "
                              "evaluate; set load_weights and weights_path")
+        if self.precision == "bf16" and self.algorithm == "ddpg":
+            raise ValueError("precision bf16 is implemented for td3 and sac (DDPG's small nets gain little); "
+                             "use precision fp32 with ddpg")
         return self
 
     @property

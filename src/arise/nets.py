@@ -5,18 +5,21 @@ Hidden blocks are Linear -> ReLU -> [BatchNorm] -> [Dropout], the order the repo
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import nn
+
+from arise.bf16 import Bf16Copy, HiddenLinear
 
 FINAL_LAYER_INIT = 3e-3  # Lillicrap et al. §7: final layers U(-3e-3, 3e-3)
 
 
 def hidden_block(in_size: int, out_size: int, batch_norm: bool, dropout: float) -> list[nn.Module]:
-    layers: list[nn.Module] = [nn.Linear(in_size, out_size), nn.ReLU()]
+    layers: list[nn.Module] = [HiddenLinear(in_size, out_size), nn.ReLU()]
     if batch_norm:
         layers.append(nn.BatchNorm1d(out_size))
     if dropout > 0:
@@ -50,6 +53,23 @@ def final_init(layer: nn.Linear, generator: torch.Generator | None, bound: float
         return
     nn.init.uniform_(layer.weight, -bound, bound, generator=generator)
     nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
+
+
+def head(layer: nn.Linear, features: torch.Tensor) -> torch.Tensor:
+    """An output layer, always in float32: hidden features may be bfloat16 (bf16.py), but Q values of a
+    few hundred would be rounded to steps of 2 there, and log-stds and TD errors need the same care."""
+    return layer(features.float())
+
+
+@contextlib.contextmanager
+def no_weight_grads(module: nn.Module) -> Iterator[None]:
+    """The actor's step differentiates through the critic for the actor's weights only (eq. 4): with
+    the critic's parameters frozen meanwhile, no layer computes weight gradients nobody reads."""
+    module.requires_grad_(False)
+    try:
+        yield
+    finally:
+        module.requires_grad_(True)
 
 
 # --- hand-derived backward passes for plain ReLU networks -------------------------------------
@@ -97,7 +117,7 @@ class DeterministicActor(nn.Module):
         final_init(self.out, generator, final_bound)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.out(self.body(obs)))
+        return torch.tanh(head(self.out, self.body(obs)))
 
     # Plain networks only (see is_plain): forward keeping activations, then the chain rule by hand.
     def forward_traced(self, obs: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -138,7 +158,7 @@ class LateActionCritic(nn.Module):
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Q(s, a) with shape [B] (never [B, 1]: that broadcasts silently against [B] rewards)."""
         features = self.state_path(obs)
-        return self.out(self.joint(torch.cat([features, action], dim=-1))).squeeze(-1)
+        return head(self.out, self.joint(torch.cat([features, action], dim=-1))).squeeze(-1)
 
     # Plain networks only (see is_plain): forward keeping activations, then the chain rule by hand.
     def forward_traced(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -183,6 +203,13 @@ def flatten_parameters(module: nn.Module) -> torch.Tensor:
             p.data = flat[offset:offset + p.numel()].view_as(p)
             offset += p.numel()
     module.flat_parameters = flat  # a plain attribute: state_dict still lists the named params
+    offsets, offset = {}, 0
+    for p in params:
+        offsets[id(p)], offset = offset, offset + p.numel()
+    copy16 = Bf16Copy(flat, params)  # allocated now, filled on first use in low precision
+    for layer in module.modules():
+        if isinstance(layer, HiddenLinear):
+            layer.attach(copy16, offsets[id(layer.weight)], offsets[id(layer.bias)])
     return flat
 
 
@@ -210,6 +237,7 @@ class FlatAdam:
         torch._fused_adam_([self.flat], [flat_grad], [self.exp_avg], [self.exp_avg_sq], [], [self.steps],
                            lr=self.lr, beta1=self.betas[0], beta2=self.betas[1],
                            weight_decay=self.weight_decay, eps=self.eps, amsgrad=False, maximize=False)
+        torch.autograd.graph.increment_version(self.flat)  # the fused kernel does not: Bf16Copy watches it
 
     def state_dict(self) -> dict[str, torch.Tensor | float]:
         return {"exp_avg": self.exp_avg.clone(), "exp_avg_sq": self.exp_avg_sq.clone(),
@@ -249,7 +277,7 @@ class QCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Shape [B]."""
-        return self.out(self.body(torch.cat([obs, action], dim=-1))).squeeze(-1)
+        return head(self.out, self.body(torch.cat([obs, action], dim=-1))).squeeze(-1)
 
 
 class TwinQCritic(nn.Module):
@@ -281,7 +309,7 @@ class SquashedGaussianActor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         features = self.body(obs)
-        return self.mean(features), self.log_std(features).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return head(self.mean, features), head(self.log_std, features).clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised action in (-1, 1) and its log-probability, shape [B]."""

@@ -27,6 +27,7 @@ from arise.nets import (
     flat_adam,
     is_plain,
     load_state_dicts,
+    no_weight_grads,
     polyak_update,
     state_dicts,
     target_copy,
@@ -120,9 +121,9 @@ class DDPG:
         q = self.critic(obs, actions)
         critic_loss = weighted_mse(q, target, weights)  # eq. 5, the mean over the batch
         self.critic_optimizer.step(critic_loss)
-        # eq. 4: differentiated for the actor's weights only; the critic's weights get no gradient.
-        actor_loss = -self.critic(obs, range_normalize(self.actor(obs), self.action_range)).mean()
-        self.actor_optimizer.step(actor_loss)
+        with no_weight_grads(self.critic):  # eq. 4: differentiated for the actor's weights only
+            actor_loss = -self.critic(obs, range_normalize(self.actor(obs), self.action_range)).mean()
+            self.actor_optimizer.step(actor_loss)
         return critic_loss.detach(), actor_loss.detach(), q.detach()
 
     @torch.no_grad()

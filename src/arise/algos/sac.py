@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from arise.bf16 import in_configured_precision
 from arise.buffers import Batch
 from arise.config import RunConfig
 from arise.nets import (
@@ -26,6 +27,7 @@ from arise.nets import (
     TwinQCritic,
     flat_adam,
     load_state_dicts,
+    no_weight_grads,
     polyak_update,
     state_dicts,
     target_copy,
@@ -76,6 +78,7 @@ class SAC:
             next_q = torch.minimum(*self.critic_target(next_obs, next_action)) - self.alpha * next_log_prob
             return rewards + self.config.gamma * (1.0 - terminated) * next_q
 
+    @in_configured_precision
     def update(self, batch: Batch) -> dict[str, float]:
         obs, actions, rewards, next_obs, terminated = (torch.from_numpy(x).to(self.device) for x in batch[:5])
         target = self.td_target(rewards, next_obs, terminated)
@@ -87,8 +90,9 @@ class SAC:
         self.critic_optimizer.step(critic_loss)
 
         action, log_prob = self.actor.sample(obs)
-        actor_loss = (self.alpha * log_prob - torch.minimum(*self.critic(obs, action))).mean()
-        self.actor_optimizer.step(actor_loss)  # the critics' weights get no gradient
+        with no_weight_grads(self.critic):  # the critics' weights get no gradient
+            actor_loss = (self.alpha * log_prob - torch.minimum(*self.critic(obs, action))).mean()
+            self.actor_optimizer.step(actor_loss)
         alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
         self.alpha_optimizer.step(alpha_loss)
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from arise.bf16 import in_configured_precision
 from arise.buffers import Batch
 from arise.config import RunConfig
 from arise.nets import (
@@ -24,6 +25,7 @@ from arise.nets import (
     TwinQCritic,
     flat_adam,
     load_state_dicts,
+    no_weight_grads,
     polyak_update,
     state_dicts,
     target_copy,
@@ -81,6 +83,7 @@ class TD3:
             next_q = torch.minimum(*self.critic_target(next_obs, next_action))
             return rewards + c.gamma * (1.0 - terminated) * next_q
 
+    @in_configured_precision
     def update(self, batch: Batch) -> dict[str, float]:
         obs, actions, rewards, next_obs, terminated = (torch.from_numpy(x).to(self.device) for x in batch[:5])
         target = self.td_target(rewards, next_obs, terminated)
@@ -92,8 +95,9 @@ class TD3:
         self.critic_optimizer.step(critic_loss)
         self.updates += 1
         if self.updates % self.config.policy_delay == 0:
-            actor_loss = -self.critic.q1(obs, self.actor(obs)).mean()
-            self.actor_optimizer.step(actor_loss)  # the critics' weights get no gradient
+            with no_weight_grads(self.critic):  # eq. 4: for the actor's weights only
+                actor_loss = -self.critic.q1(obs, self.actor(obs)).mean()
+                self.actor_optimizer.step(actor_loss)
             self.last_actor_loss = actor_loss.item()
             polyak_update(self.critic, self.critic_target, self.config.tau)
             polyak_update(self.actor, self.actor_target, self.config.tau)

@@ -53,4 +53,4 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
         result = evaluate(agent, env, 3, seed=0, tracker=EpisodeTracker(make_probe(env)))
     finally:
         env.close()
-    assert result.mean_length >= 80 and result.mean >= 400
+    assert result.mean_length >= 250 and result.mean >= 1500  # shipped at 300k steps: 467 steps, 2424

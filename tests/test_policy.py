@@ -41,8 +41,8 @@ def test_walk_renders_the_shipped_humanoid(tmp_path, capsys) -> None:
 
 
 def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> None:
-    """Random actions fall after ~25 steps on Humanoid-v5 (docs/results.md); the shipped policy must
-    do much better deterministically. Raised as the shipped policy improves."""
+    """Random actions fall after ~25 steps on Humanoid-v5; the shipped policy stays up the whole
+    1000-step episode. Raised as the shipped policy improves (6000: walking)."""
     from arise.bodies import EpisodeTracker, make_probe
     from arise.envs import make_env
     from arise.evaluate import evaluate
@@ -53,4 +53,4 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
         result = evaluate(agent, env, 3, seed=0, tracker=EpisodeTracker(make_probe(env)))
     finally:
         env.close()
-    assert result.mean_length >= 250 and result.mean >= 1500  # shipped at 300k steps: 467 steps, 2424
+    assert result.mean_length == 1000 and result.mean >= 5000  # shipped at 425k steps: no falls, 5230

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -56,11 +57,15 @@ def resolve(name: str) -> str:
     return env_id
 
 
-def make_env(name: str, render_mode: str | None = None) -> gym.Env:
-    """Build the environment with actions rescaled to [-1, 1]."""
+def make_env(name: str, render_mode: str | None = None, render_size: int | None = None) -> gym.Env:
+    """Build the environment with actions rescaled to [-1, 1]; `render_size` sets MuJoCo's square
+    frame size (rendering fewer pixels is what makes a long GIF quick)."""
     env_id = resolve(name)
+    kwargs: dict[str, Any] = {}
+    if render_size is not None and "mujoco" in str(gym.spec(env_id).entry_point):
+        kwargs = {"width": render_size, "height": render_size}
     try:
-        env = gym.make(env_id, render_mode=render_mode)
+        env = gym.make(env_id, render_mode=render_mode, **kwargs)
     except (ImportError, gym.error.DependencyNotInstalled) as error:
         package = next((b.package for b in REGISTRY.values() if b.env_id == env_id), "its simulator")
         raise EnvError(f"environment '{name}' needs a simulator that is not installed: "
@@ -73,6 +78,14 @@ def make_env(name: str, render_mode: str | None = None) -> gym.Env:
         ones = np.ones(env.action_space.shape, dtype=np.float32)
         env = RescaleAction(env, -ones, ones)
     return env
+
+
+def cheap_rendering(env: gym.Env) -> None:
+    """MuJoCo without shadows or multisampling: ~7x faster frames on a software renderer (17 vs 122 ms
+    at 240 px here). Other simulators are left as they are."""
+    quality = getattr(getattr(getattr(env.unwrapped, "model", None), "vis", None), "quality", None)
+    if quality is not None:
+        quality.offsamples, quality.shadowsize = 0, 0
 
 
 def space_dims(env: gym.Env) -> tuple[int, int]:

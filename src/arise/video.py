@@ -13,7 +13,7 @@ import numpy as np
 
 from arise.algos import Algorithm
 from arise.bodies import EpisodeTracker, make_probe
-from arise.envs import make_env
+from arise.envs import cheap_rendering, make_env
 from arise.errors import AriseError
 from arise.evaluate import EVAL_SEED_OFFSET
 
@@ -38,10 +38,12 @@ class Recording:
 def record_episode(agent: Algorithm, env_name: str, out: Path, seed: int, fps: int = 30,
                    max_steps: int = 1000, frame_skip: int = 1, size: int | None = None) -> Recording:
     """Write a GIF or MP4 (by suffix) of one deterministic episode from a fresh env; `size` caps the
-    frames' longer side in pixels (smaller files)."""
+    frames' longer side in pixels (smaller files) and renders without shadows (faster)."""
     if out.suffix not in FORMATS:
         raise AriseError(f"cannot write '{out}': use a {' or '.join(FORMATS)} file name")
-    env = make_env(env_name, render_mode="rgb_array")
+    env = make_env(env_name, render_mode="rgb_array", render_size=size)
+    if size is not None:  # a small GIF: fast frames matter more than shadows
+        cheap_rendering(env)
     tracker = EpisodeTracker(make_probe(env))
     try:
         obs, _ = env.reset(seed=seed + EVAL_SEED_OFFSET)

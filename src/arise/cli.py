@@ -65,15 +65,20 @@ def _explore(args: argparse.Namespace) -> None:
     print(f"saved {table} and {figure}")
 
 
-def _render(args: argparse.Namespace) -> None:
+def _record(args: argparse.Namespace, source: str | Path, which: str = "latest.pt") -> None:
+    """`render` and `walk`: one recorded episode of the agent in `source` (run, checkpoint or policy)."""
     from arise.evaluate import load_agent
     from arise.video import record_episode
 
-    config, agent = load_agent(args.run, f"{args.checkpoint}.pt")
+    config, agent = load_agent(source, which)
     recording = record_episode(agent, config.env, Path(args.out), seed=args.seed if args.seed is not None
                                else config.seed, fps=args.fps, max_steps=args.max_steps,
-                               frame_skip=args.frame_skip)
+                               frame_skip=args.frame_skip, size=args.size)
     print(recording.summary())
+
+
+def _render(args: argparse.Namespace) -> None:
+    _record(args, args.run, f"{args.checkpoint}.pt")
 
 
 def _export(args: argparse.Namespace) -> None:
@@ -88,14 +93,9 @@ def _export(args: argparse.Namespace) -> None:
 
 
 def _walk(args: argparse.Namespace) -> None:
-    from arise.evaluate import load_agent
     from arise.policy import shipped
-    from arise.video import record_episode
 
-    config, agent = load_agent(shipped(args.body))
-    recording = record_episode(agent, config.env, Path(args.out), seed=args.seed, fps=args.fps,
-                               max_steps=args.max_steps, frame_skip=args.frame_skip, size=args.size)
-    print(recording.summary())
+    _record(args, shipped(args.body))
 
 
 def _sweep(args: argparse.Namespace) -> None:
@@ -155,6 +155,15 @@ def _envs(args: argparse.Namespace) -> None:
         print(f"{name:18} {body.env_id:22} {obs:>4} {act:>4}  ddpg/{name}: {body_text}")
 
 
+def recording_options(parser: argparse.ArgumentParser, frame_skip: int, fps: int, size: int | None) -> None:
+    parser.add_argument("--max-steps", type=int, default=1000)
+    parser.add_argument("--frame-skip", type=int, default=frame_skip,
+                        help=f"keep every Nth frame (default {frame_skip}; higher: smaller files)")
+    parser.add_argument("--fps", type=int, default=fps, help=f"frames per second (default {fps})")
+    parser.add_argument("--size", type=int, default=size, help="longer side of the frames in pixels, rendered "
+                        f"without shadows (default: {size or 'the simulator size'})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="arise", description="Teach simulated bodies to walk.")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
@@ -200,10 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("run", help="run directory or checkpoint file")
     ren.add_argument("--out", default="walk.gif", help="output file, .gif or .mp4 (default: walk.gif)")
     ren.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
-    ren.add_argument("--seed", type=int)
-    ren.add_argument("--fps", type=int, default=30)
-    ren.add_argument("--max-steps", type=int, default=1000)
-    ren.add_argument("--frame-skip", type=int, default=1, help="keep every Nth frame (smaller files)")
+    ren.add_argument("--seed", type=int, help="episode seed (default: the run's)")
+    recording_options(ren, frame_skip=1, fps=30, size=None)
     ren.set_defaults(func=_render)
 
     exp = sub.add_parser("export", help="write a run's policy (actor only, ~0.5 MB) to a file",
@@ -219,11 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument("--body", default="humanoid-mujoco", help="which shipped policy (default: humanoid-mujoco)")
     walk.add_argument("--out", default="walk.gif", help="GIF or MP4 to write (default: walk.gif)")
     walk.add_argument("--seed", type=int, default=0)
-    walk.add_argument("--max-steps", type=int, default=1000)
-    walk.add_argument("--frame-skip", type=int, default=3, help="keep every Nth frame (default 3: a small GIF)")
-    walk.add_argument("--size", type=int, default=240, help="longer side of the frames in pixels (default 240)")
-    walk.add_argument("--fps", type=int, default=22, help="frames per second (default 22: real time with "
-                      "--frame-skip 3 on Humanoid-v5's 15 ms steps)")
+    recording_options(walk, frame_skip=3, fps=22, size=240)  # 22 fps x 3: real time on Humanoid-v5's 15 ms steps
     walk.set_defaults(func=_walk)
 
     swp = sub.add_parser("sweep", help="run a study: a grid of overrides x seeds, resumable",

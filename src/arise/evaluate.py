@@ -12,6 +12,7 @@ from arise import checkpoint
 from arise.algos import Algorithm, make_algorithm
 from arise.bodies import EpisodeTracker
 from arise.config import RunConfig, validate
+from arise.policy import POLICY_KIND
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use their own seeds, the same at every evaluation
 
@@ -84,7 +85,7 @@ def load_agent(path: str | Path, which: str = "latest.pt") -> tuple[RunConfig, A
                        "train": True}, source=f"config stored in {path}")
     agent = make_algorithm(config, payload["obs_dim"], payload["act_dim"], config.seed)
     state = payload["agent"]
-    if payload.get("kind") == "policy":  # acting parts only (policy.py): the rest stays freshly built
+    if payload.get("kind") == POLICY_KIND:  # acting parts only (policy.py): the rest stays freshly built
         state = {**agent.state_dict(), **state}
     agent.load_state_dict(state)
     return config, agent

@@ -50,10 +50,13 @@ class Dimension:
         bounds = [self.low, self.high] + ([self.step] if self.step is not None else [])
         return all(isinstance(v, int) and not isinstance(v, bool) for v in bounds)
 
+    def decode(self, param: Any) -> Any:
+        """The config value of an Optuna parameter: choices travel as JSON text (Optuna stores scalars)."""
+        return json.loads(param) if self.choices else param
+
     def suggest(self, trial: Any) -> Any:
-        if self.choices:  # Optuna stores plain scalars: lists travel as JSON text
-            encoded = [json.dumps(c) for c in self.choices]
-            return json.loads(trial.suggest_categorical(self.name, encoded))
+        if self.choices:
+            return self.decode(trial.suggest_categorical(self.name, [json.dumps(c) for c in self.choices]))
         if self.integer:
             return trial.suggest_int(self.name, self.low, self.high, step=self.step or 1, log=self.log)
         return trial.suggest_float(self.name, self.low, self.high, step=self.step, log=self.log)
@@ -200,8 +203,7 @@ def write_best(search: Search, study: Any, out: Path) -> Path | None:
         best = study.best_trial
     except ValueError:  # no trial has completed yet
         return None
-    values = {dim.name: json.loads(best.params[dim.name]) if dim.choices else best.params[dim.name]
-              for dim in search.space}
+    values = {dim.name: dim.decode(best.params[dim.name]) for dim in search.space}
     (out / "best.json").write_text(json.dumps({"trial": best.number, "value": best.value, "params": values,
                                                "run_dir": best.user_attrs.get("run_dir")}, indent=2) + "\n")
     dump(search.config(values), out / "best-config.json")

@@ -1,29 +1,34 @@
-"""bfloat16 hidden layers (precision: bf16): close to float32, float32 where it matters, never stale."""
+"""precision: bf16: hidden layers of updates in bfloat16, close to float32, never stale; acting float32."""
 
+import numpy as np
+import pytest
 import torch
 
-from arise.bf16 import low_precision
-from arise.nets import QCritic, SquashedGaussianActor, flat_adam
+from arise.algos.sac import SAC
+from arise.algos.td3 import TD3
+from arise.config import validate
+from arise.manual import twin_backward, twin_forward
+from arise.nets import TwinQCritic, flat_adam
+
+from .test_ddpg import ACT, OBS, random_batch
 
 
-def critic_and_batch(seed: int = 0) -> tuple[QCritic, torch.Tensor, torch.Tensor]:
+def critic_and_batch(seed: int = 0) -> tuple[TwinQCritic, torch.Tensor]:
     generator = torch.Generator().manual_seed(seed)
-    critic = QCritic(24, 6, [64, 64], generator)
-    return critic, torch.randn(128, 24, generator=generator), torch.rand(128, 6, generator=generator) * 2 - 1
+    critic = TwinQCritic(24, 6, [64, 64], generator)
+    obs, action = torch.randn(128, 24, generator=generator), torch.rand(128, 6, generator=generator) * 2 - 1
+    return critic, torch.cat([obs, action], dim=1)
 
 
 def test_bf16_outputs_and_gradients_are_close_to_float32() -> None:
-    critic, obs, action = critic_and_batch()
+    critic, x = critic_and_batch()
     flat_adam(critic, 1e-3)
-    action.requires_grad_(True)
     results = {}
     for low in (False, True):
-        with low_precision(low):
-            q = critic(obs, action)
-            loss = (q - 1.0).square().mean()
-            grads = torch.autograd.grad(loss, [*critic.parameters(), action])
-        assert q.dtype == torch.float32 and all(g.dtype == torch.float32 for g in grads)  # the head is float32
-        results[low] = (q, grads)
+        q, trace = twin_forward(*critic.layers(low), x)
+        grad_x, grads = twin_backward(*critic.layers(low), trace, (q - 1.0) / q.shape[1], weight_grads=True)
+        assert q.dtype == torch.float32  # the head is float32
+        results[low] = (q, [grad_x.float(), *(g.float() for g in grads)])
     (q32, grads32), (q16, grads16) = results[False], results[True]
     assert not torch.equal(q32, q16)  # it really ran in bfloat16
     torch.testing.assert_close(q16, q32, rtol=0.02, atol=0.01)
@@ -33,28 +38,33 @@ def test_bf16_outputs_and_gradients_are_close_to_float32() -> None:
 
 
 def test_bf16_weights_follow_every_optimiser_step_and_load() -> None:
-    critic, obs, action = critic_and_batch()
+    critic, x = critic_and_batch()
     optimizer = flat_adam(critic, 1e-2)
     for _ in range(3):  # a stale bfloat16 copy would keep answering with the first weights
-        with low_precision(True):
-            q16 = critic(obs, action)
-            optimizer.step((q16 - 5.0).square().mean())
-            after = critic(obs, action)
-        torch.testing.assert_close(after, critic(obs, action), rtol=0.02, atol=0.02)
+        q16, trace = twin_forward(*critic.layers(True), x)
+        optimizer.apply(twin_backward(*critic.layers(True), trace, q16 - 5.0, weight_grads=True)[1])
+        after, _ = twin_forward(*critic.layers(True), x)
+        torch.testing.assert_close(after, twin_forward(*critic.layers(False), x)[0], rtol=0.02, atol=0.02)
         assert not torch.allclose(after, q16, atol=1e-3)
-    other, _, _ = critic_and_batch(seed=1)
+    other, _ = critic_and_batch(seed=1)
+    flat_adam(other, 1e-2)
     critic.load_state_dict(other.state_dict())
-    with low_precision(True):
-        torch.testing.assert_close(critic(obs, action), other(obs, action), rtol=0.02, atol=0.02)
+    torch.testing.assert_close(twin_forward(*critic.layers(True), x)[0], twin_forward(*other.layers(False), x)[0],
+                               rtol=0.02, atol=0.02)
 
 
-def test_outside_low_precision_layers_are_plain_float32() -> None:
-    actor = SquashedGaussianActor(24, 6, [64, 64], torch.Generator().manual_seed(0))
-    flat_adam(actor, 1e-3)
-    obs = torch.randn(5, 24)
-    mean, _ = actor(obs)
-    features = obs
-    for layer in actor.body:
-        features = torch.nn.functional.linear(features, layer.weight, layer.bias) if hasattr(layer, "weight") \
-            else layer(features)
-    assert torch.equal(mean, torch.nn.functional.linear(features, actor.mean.weight, actor.mean.bias))
+@pytest.mark.parametrize("algorithm", [TD3, SAC])
+def test_bf16_updates_follow_float32_and_acting_stays_float32(algorithm) -> None:
+    values = {"algorithm": algorithm.__name__.lower(), "actor_layers": [64, 64], "critic_layers": [64, 64],
+              "policy_delay": 1}
+    agents = {p: algorithm(validate({**values, "precision": p}), OBS, ACT, seed=0) for p in ("fp32", "bf16")}
+    obs = np.random.default_rng(0).standard_normal(OBS).astype(np.float32)
+    np.testing.assert_array_equal(agents["fp32"].act(obs, explore=False), agents["bf16"].act(obs, explore=False))
+    start = agents["fp32"].actor.flat_parameters.clone()
+    for agent in agents.values():
+        for seed in range(3):
+            torch.manual_seed(seed)
+            agent.update(random_batch(128, seed))
+    moved32, moved16 = (agents[p].actor.flat_parameters - start for p in ("fp32", "bf16"))
+    assert not torch.equal(moved32, moved16)  # it really ran in bfloat16
+    assert torch.nn.functional.cosine_similarity(moved32, moved16, dim=0) > 0.95

@@ -6,13 +6,14 @@ import torch
 
 from arise.algos.ddpg import DDPG
 from arise.config import validate
-from arise.nets import DeterministicActor, LateActionCritic, is_plain
+from arise.nets import DeterministicActor, LateActionCritic, flatten_parameters, is_plain
 
 from .test_ddpg import ACT, OBS, random_batch
 
 
 def test_actor_backward_matches_autograd() -> None:
     actor = DeterministicActor(OBS, ACT, [7, 6, 5], batch_norm=False, dropout=0.0, generator=torch.Generator())
+    flatten_parameters(actor)
     obs, upstream = torch.randn(9, OBS), torch.randn(9, ACT)
     action, trace = actor.forward_traced(obs)
     torch.testing.assert_close(action, actor(obs))

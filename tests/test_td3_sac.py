@@ -35,15 +35,16 @@ def test_td3_target_takes_the_smaller_twin_and_respects_termination() -> None:
 
 def test_td3_smoothing_noise_is_clipped() -> None:
     agent = td3(target_noise=100.0, target_noise_clip=0.01)
-    next_obs = torch.randn(64, OBS)
+    rewards, next_obs, terminated = torch.zeros(64), torch.randn(64, OBS), torch.zeros(64)
+    torch.manual_seed(0)
+    target = agent.td_target(rewards, next_obs, terminated)
+    torch.manual_seed(0)
     with torch.no_grad():
         clean = agent.actor_target(next_obs)
-    torch.manual_seed(0)
-    calls = []
-    original = agent.critic_target.forward
-    agent.critic_target.forward = lambda s, a: calls.append(a) or original(s, a)
-    agent.td_target(torch.zeros(64), next_obs, torch.zeros(64))
-    assert (calls[0] - clean).abs().max() <= 0.01 + 1e-6
+        smoothed = (clean + (torch.randn_like(clean) * 100.0).clamp(-0.01, 0.01)).clamp(-1, 1)
+        torch.testing.assert_close(target, 0.9 * torch.minimum(*agent.critic_target(next_obs, smoothed)))
+        unclipped = (clean + torch.randn_like(clean) * 100.0).clamp(-1, 1)
+        assert not torch.allclose(target, 0.9 * torch.minimum(*agent.critic_target(next_obs, unclipped)))
 
 
 def test_td3_delays_policy_and_target_updates() -> None:

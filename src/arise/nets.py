@@ -13,13 +13,14 @@ from collections.abc import Iterator, Sequence
 import torch
 from torch import nn
 
-from arise.bf16 import Bf16Copy, HiddenLinear
+from arise.bf16 import Bf16Copy
+from arise.manual import Layer, head_backward, head_forward, relu_stack_backward, relu_stack_forward
 
 FINAL_LAYER_INIT = 3e-3  # Lillicrap et al. §7: final layers U(-3e-3, 3e-3)
 
 
 def hidden_block(in_size: int, out_size: int, batch_norm: bool, dropout: float) -> list[nn.Module]:
-    layers: list[nn.Module] = [HiddenLinear(in_size, out_size), nn.ReLU()]
+    layers: list[nn.Module] = [nn.Linear(in_size, out_size), nn.ReLU()]
     if batch_norm:
         layers.append(nn.BatchNorm1d(out_size))
     if dropout > 0:
@@ -55,12 +56,6 @@ def final_init(layer: nn.Linear, generator: torch.Generator | None, bound: float
     nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
 
 
-def head(layer: nn.Linear, features: torch.Tensor) -> torch.Tensor:
-    """An output layer, always in float32: hidden features may be bfloat16 (bf16.py), but Q values of a
-    few hundred would be rounded to steps of 2 there, and log-stds and TD errors need the same care."""
-    return layer(features.float())
-
-
 @contextlib.contextmanager
 def no_weight_grads(module: nn.Module) -> Iterator[None]:
     """The actor's step differentiates through the critic for the actor's weights only (eq. 4): with
@@ -72,37 +67,32 @@ def no_weight_grads(module: nn.Module) -> Iterator[None]:
         module.requires_grad_(True)
 
 
-# --- hand-derived backward passes for plain ReLU networks -------------------------------------
-# For small networks autograd's bookkeeping costs more than the arithmetic. Without batch norm or
-# dropout the chain rule is a few matrix products per layer, written out below and checked against
-# autograd in tests/test_nets.py. Networks with batch norm or dropout use autograd.
-
-
 def is_plain(module: nn.Module) -> bool:
-    """Only Linear and ReLU layers: the hand-derived backward passes apply."""
+    """Only Linear and ReLU layers: the hand-derived passes of manual.py apply."""
     return all(isinstance(m, nn.Linear | nn.ReLU | nn.Sequential) for m in module.modules() if m is not module)
 
 
-def relu_stack_forward(layers: list[nn.Linear], x: torch.Tensor) -> list[torch.Tensor]:
-    """[x, relu(x W1' + b1), ...]: every layer's input and the last output, kept for backward."""
-    activations = [x]
-    for layer in layers:
-        x = torch.addmm(layer.bias, x, layer.weight.t()).relu_()
-        activations.append(x)
-    return activations
+def linear_layers(module: nn.Module) -> list[nn.Linear]:
+    return [m for m in module if isinstance(m, nn.Linear)]
 
 
-def relu_stack_backward(layers: list[nn.Linear], activations: list[torch.Tensor], grad: torch.Tensor,
-                        weight_grads: list[torch.Tensor] | None) -> torch.Tensor:
-    """Back through ReLU layers: appends (dW, db) pairs to weight_grads (last layer first) when it
-    is given, and returns the gradient with respect to the stack's input."""
-    for layer, inputs, outputs in zip(reversed(layers), reversed(activations[:-1]), reversed(activations[1:]),
-                                      strict=True):
-        grad = torch.ops.aten.threshold_backward(grad, outputs, 0)  # ReLU': grad where output > 0
-        if weight_grads is not None:  # collected backwards: bias, weight, bias, weight, ...
-            weight_grads += [grad.sum(0), grad.t() @ inputs]
-        grad = grad @ layer.weight
-    return grad
+def flat_view(module: nn.Module, source: torch.Tensor, first: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+    """A view of `source` (a flattened module's flat parameters, their bfloat16 copy or a flat
+    gradient) of `shape`, starting where parameter `first` starts."""
+    offset = module.flat_offsets[id(first)]
+    return source[offset:offset + math.prod(shape)].view(shape)
+
+
+def weight_sources(module: nn.Module, low_precision: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """(where hidden layers read their weights, where heads read theirs): the bfloat16 copy and the
+    float32 parameters in low precision, the float32 parameters twice otherwise."""
+    flat = module.flat_parameters
+    return (module.bf16_copy.get() if low_precision else flat), flat
+
+
+def module_layers(module: nn.Module, linears: list[nn.Linear], source: torch.Tensor) -> list[Layer]:
+    return [(flat_view(module, source, m.weight, tuple(m.weight.shape)),
+             flat_view(module, source, m.bias, tuple(m.bias.shape))) for m in linears]
 
 
 class DeterministicActor(nn.Module):
@@ -117,25 +107,30 @@ class DeterministicActor(nn.Module):
         final_init(self.out, generator, final_bound)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(head(self.out, self.body(obs)))
+        return torch.tanh(self.out(self.body(obs)))
 
-    # Plain networks only (see is_plain): forward keeping activations, then the chain rule by hand.
-    def forward_traced(self, obs: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        activations = relu_stack_forward(self.hidden_linears, obs)
-        action = torch.addmm(self.out.bias, activations[-1], self.out.weight.t()).tanh_()
+    # Plain, flattened networks only (see is_plain): forward keeping activations, then the chain
+    # rule by hand (manual.py), hidden layers in bfloat16 when low_precision.
+    def layers(self, low_precision: bool = False) -> tuple[list[Layer], Layer]:
+        hidden_source, head_source = weight_sources(self, low_precision)
+        return module_layers(self, linear_layers(self.body), hidden_source), \
+            module_layers(self, [self.out], head_source)[0]
+
+    def forward_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        hidden, head = self.layers(low_precision)
+        activations = relu_stack_forward(hidden, obs)
+        action = head_forward(head, activations[-1]).tanh_()
         return action, [*activations, action]
 
-    def backward_traced(self, trace: list[torch.Tensor], grad_action: torch.Tensor) -> list[torch.Tensor]:
+    def backward_traced(self, trace: list[torch.Tensor], grad_action: torch.Tensor,
+                        low_precision: bool = False) -> list[torch.Tensor]:
         """Gradients of every parameter, in parameters() order, given dLoss/daction."""
+        hidden, head = self.layers(low_precision)
         *activations, action = trace
-        grad = grad_action * (1 - action * action)  # tanh'
-        grads = [grad.sum(0), grad.t() @ activations[-1]]
-        relu_stack_backward(self.hidden_linears, activations, grad @ self.out.weight, grads)
+        grads: list[torch.Tensor] = []
+        grad = head_backward(head, activations[-1], grad_action * (1 - action * action), grads)  # tanh'
+        relu_stack_backward(hidden, activations, grad, grads)
         return grads[::-1]
-
-    @property
-    def hidden_linears(self) -> list[nn.Linear]:
-        return [m for m in self.body if isinstance(m, nn.Linear)]
 
 
 class LateActionCritic(nn.Module):
@@ -158,13 +153,13 @@ class LateActionCritic(nn.Module):
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Q(s, a) with shape [B] (never [B, 1]: that broadcasts silently against [B] rewards)."""
         features = self.state_path(obs)
-        return head(self.out, self.joint(torch.cat([features, action], dim=-1))).squeeze(-1)
+        return self.out(self.joint(torch.cat([features, action], dim=-1))).squeeze(-1)
 
     # Plain networks only (see is_plain): forward keeping activations, then the chain rule by hand.
     def forward_traced(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        state_activations = relu_stack_forward(self.state_linears, obs)
+        state_activations = relu_stack_forward(self.state_layers, obs)
         joint_input = torch.cat([state_activations[-1], action], dim=-1)
-        joint_activations = relu_stack_forward([self.joint[0]], joint_input)
+        joint_activations = relu_stack_forward([(self.joint[0].weight, self.joint[0].bias)], joint_input)
         q = torch.addmm(self.out.bias, joint_activations[-1], self.out.weight.t()).squeeze(-1)
         return q, [*state_activations, *joint_activations]
 
@@ -180,37 +175,45 @@ class LateActionCritic(nn.Module):
             grad_joint = torch.ops.aten.threshold_backward(grad @ self.out.weight, joint_activations[-1], 0)
             return grad_joint @ joint.weight[:, features:], []
         grads = [grad.sum(0), grad.t() @ joint_activations[-1]]
-        grad_joint = relu_stack_backward([joint], joint_activations, grad @ self.out.weight, grads)
-        relu_stack_backward(self.state_linears, state_activations, grad_joint[:, :features], grads)
+        grad_joint = relu_stack_backward([(joint.weight, joint.bias)], joint_activations, grad @ self.out.weight,
+                                         grads)
+        relu_stack_backward(self.state_layers, state_activations, grad_joint[:, :features], grads)
         return grad_joint[:, features:], grads[::-1]
 
     @property
-    def state_linears(self) -> list[nn.Linear]:
-        return [m for m in self.state_path if isinstance(m, nn.Linear)]
+    def state_layers(self) -> list[Layer]:
+        return [(m.weight, m.bias) for m in linear_layers(self.state_path)]
 
 
 def flatten_parameters(module: nn.Module) -> torch.Tensor:
     """Make every parameter of `module` a view into one contiguous tensor, and return it.
 
     With small networks an update is dominated by per-tensor overhead, not arithmetic: on one
-    flat tensor Adam and the soft update are one kernel each instead of one per layer.
+    flat tensor Adam and the soft update are one kernel each instead of one per layer. The order in
+    the flat tensor is the module's `flat_order()` where it has one (so that fused layers are one
+    view, see TwinQCritic), else parameters() order.
     """
-    params = list(module.parameters())
+    params = module.flat_order() if hasattr(module, "flat_order") else list(module.parameters())
     with torch.no_grad():
         flat = torch.cat([p.detach().reshape(-1) for p in params])
-        offset = 0
+        offsets, offset = {}, 0
         for p in params:
             p.data = flat[offset:offset + p.numel()].view_as(p)
-            offset += p.numel()
-    module.flat_parameters = flat  # a plain attribute: state_dict still lists the named params
-    offsets, offset = {}, 0
-    for p in params:
-        offsets[id(p)], offset = offset, offset + p.numel()
-    copy16 = Bf16Copy(flat, params)  # allocated now, filled on first use in low precision
-    for layer in module.modules():
-        if isinstance(layer, HiddenLinear):
-            layer.attach(copy16, offsets[id(layer.weight)], offsets[id(layer.bias)])
+            offsets[id(p)], offset = offset, offset + p.numel()
+    # plain attributes: state_dict still lists the named parameters
+    module.flat_parameters, module.flat_params, module.flat_offsets = flat, params, offsets
+    module.bf16_copy = Bf16Copy(flat, params)  # filled on first use in low precision
     return flat
+
+
+def canonical_positions(module: nn.Module) -> torch.Tensor | None:
+    """Flat positions of the parameters in parameters() order, or None where that is the flat order:
+    optimiser state is saved in parameters() order, so checkpoints do not depend on the layout."""
+    params = list(module.parameters())
+    if [id(p) for p in params] == [id(p) for p in module.flat_params]:
+        return None
+    return torch.cat([torch.arange(module.flat_offsets[id(p)], module.flat_offsets[id(p)] + p.numel())
+                      for p in params])
 
 
 class FlatAdam:
@@ -218,11 +221,13 @@ class FlatAdam:
     tensor, one fused kernel per step. Same arithmetic as torch.optim.Adam(fused=True)."""
 
     def __init__(self, params: list[torch.Tensor], flat: torch.Tensor, lr: float, weight_decay: float = 0.0,
-                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
-        self.params, self.flat = params, flat
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8,
+                 canonical: torch.Tensor | None = None) -> None:
+        self.params, self.flat, self.canonical = params, flat, canonical  # params in flat order
         self.lr, self.weight_decay, self.betas, self.eps = lr, weight_decay, betas, eps
         self.exp_avg = torch.zeros_like(flat)
         self.exp_avg_sq = torch.zeros_like(flat)
+        self.flat_grad = torch.zeros_like(flat)
         self.steps = torch.zeros((), dtype=torch.float32, device=flat.device)
 
     def step(self, loss: torch.Tensor) -> None:
@@ -231,8 +236,17 @@ class FlatAdam:
 
     @torch.no_grad()
     def apply(self, grads: Sequence[torch.Tensor]) -> None:
-        """An Adam step with the given gradients, one per parameter in order."""
-        flat_grad = torch.cat([g.reshape(-1) for g in grads])
+        """An Adam step with the given gradients, in flat order (any shapes, float32 or bfloat16):
+        they are copied into one float32 buffer, the cast done by the copy."""
+        offset = 0
+        for grad in grads:
+            self.flat_grad[offset:offset + grad.numel()].copy_(grad.reshape(-1))
+            offset += grad.numel()
+        assert offset == self.flat.numel(), f"{offset} gradient values for {self.flat.numel()} parameters"
+        self.apply_flat(self.flat_grad)
+
+    @torch.no_grad()
+    def apply_flat(self, flat_grad: torch.Tensor) -> None:
         self.steps += 1
         torch._fused_adam_([self.flat], [flat_grad], [self.exp_avg], [self.exp_avg_sq], [], [self.steps],
                            lr=self.lr, beta1=self.betas[0], beta2=self.betas[1],
@@ -240,12 +254,18 @@ class FlatAdam:
         torch.autograd.graph.increment_version(self.flat)  # the fused kernel does not: Bf16Copy watches it
 
     def state_dict(self) -> dict[str, torch.Tensor | float]:
-        return {"exp_avg": self.exp_avg.clone(), "exp_avg_sq": self.exp_avg_sq.clone(),
+        def saved(moment: torch.Tensor) -> torch.Tensor:
+            return moment.clone() if self.canonical is None else moment[self.canonical]
+
+        return {"exp_avg": saved(self.exp_avg), "exp_avg_sq": saved(self.exp_avg_sq),
                 "steps": self.steps.clone(), "lr": self.lr}
 
     def load_state_dict(self, state: dict[str, torch.Tensor | float]) -> None:
-        self.exp_avg.copy_(state["exp_avg"])
-        self.exp_avg_sq.copy_(state["exp_avg_sq"])
+        for moment, saved in ((self.exp_avg, state["exp_avg"]), (self.exp_avg_sq, state["exp_avg_sq"])):
+            if self.canonical is None:
+                moment.copy_(saved)
+            else:
+                moment[self.canonical] = saved
         self.steps.copy_(state["steps"])
         self.lr = float(state["lr"])
 
@@ -277,7 +297,7 @@ class QCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Shape [B]."""
-        return head(self.out, self.body(torch.cat([obs, action], dim=-1))).squeeze(-1)
+        return self.out(self.body(torch.cat([obs, action], dim=-1))).squeeze(-1)
 
 
 class TwinQCritic(nn.Module):
@@ -291,6 +311,23 @@ class TwinQCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.q1(obs, action), self.q2(obs, action)
+
+    def flat_order(self) -> list[nn.Parameter]:
+        """Each parameter of Q1 next to its twin in Q2: both first layers are then one [2H, in]
+        weight and each deeper layer one [2, H', H] stack (manual.twin_forward)."""
+        return [p for pair in zip(self.q1.parameters(), self.q2.parameters(), strict=True) for p in pair]
+
+    def layers(self, low_precision: bool = False) -> tuple[list[Layer], Layer]:
+        """The fused (hidden layers, head) of manual.twin_forward, as views of the flat parameters."""
+        hidden_source, head_source = weight_sources(self, low_precision)
+        first, *deeper = linear_layers(self.q1.body)
+        hidden = [(flat_view(self, hidden_source, first.weight, (2 * first.out_features, first.in_features)),
+                   flat_view(self, hidden_source, first.bias, (2 * first.out_features,)))]
+        hidden += [(flat_view(self, hidden_source, m.weight, (2, m.out_features, m.in_features)),
+                    flat_view(self, hidden_source, m.bias, (2, m.out_features))) for m in deeper]
+        out = self.q1.out
+        return hidden, (flat_view(self, head_source, out.weight, (2, 1, out.in_features)),
+                        flat_view(self, head_source, out.bias, (2, 1)))
 
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SAC's usual clamp (Haarnoja et al.'s reference code)
@@ -309,22 +346,65 @@ class SquashedGaussianActor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         features = self.body(obs)
-        return head(self.mean, features), head(self.log_std, features).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean(features), self.log_std(features).clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised action in (-1, 1) and its log-probability, shape [B]."""
         mean, log_std = self(obs)
-        std = log_std.exp()
-        noise = torch.randn_like(mean)
-        pre_tanh = mean + std * noise
-        action = torch.tanh(pre_tanh)
-        gaussian_log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        # log(1 - tanh(u)^2) written stably: 2 * (log 2 - u - softplus(-2u))
-        jacobian = (2 * (math.log(2) - pre_tanh - torch.nn.functional.softplus(-2 * pre_tanh))).sum(-1)
-        return action, gaussian_log_prob - jacobian
+        action, log_prob = squash(mean, log_std, log_std.exp(), torch.randn_like(mean))
+        return action, log_prob
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self(obs)[0])
+
+    # Flattened networks only: the same sample with the chain rule by hand (manual.py).
+    def flat_order(self) -> list[nn.Parameter]:
+        """The mean and log-std heads side by side: one [2A, H] output layer."""
+        return [*self.body.parameters(), self.mean.weight, self.log_std.weight, self.mean.bias, self.log_std.bias]
+
+    def layers(self, low_precision: bool = False) -> tuple[list[Layer], Layer]:
+        hidden_source, head_source = weight_sources(self, low_precision)
+        act_dim, features = self.mean.weight.shape
+        return module_layers(self, linear_layers(self.body), hidden_source), \
+            (flat_view(self, head_source, self.mean.weight, (2 * act_dim, features)),
+             flat_view(self, head_source, self.mean.bias, (2 * act_dim,)))
+
+    def sample_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+        """sample(obs) and what sample_backward needs."""
+        hidden, head = self.layers(low_precision)
+        activations = relu_stack_forward(hidden, obs)
+        mean, raw_log_std = head_forward(head, activations[-1]).chunk(2, dim=1)
+        log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        std = log_std.exp()
+        noise = torch.randn_like(mean)
+        action, log_prob = squash(mean, log_std, std, noise)
+        return action, log_prob, (activations, raw_log_std, std, noise, action)
+
+    def sample_backward(self, trace: tuple, grad_action: torch.Tensor, grad_log_prob: float,
+                        low_precision: bool = False) -> list[torch.Tensor]:
+        """Gradients of every parameter, in flat order, of a loss with dLoss/daction = grad_action
+        [B, A] and dLoss/dlog_prob = grad_log_prob for every sample, the noise held fixed."""
+        activations, raw_log_std, std, noise, action = trace
+        # d log_prob / d pre_tanh = 2 tanh(u) (the Jacobian term); d log_prob / d log_std = -1 directly
+        grad_pre = grad_action * (1 - action * action) + (2 * grad_log_prob) * action
+        in_range = (raw_log_std >= LOG_STD_MIN) & (raw_log_std <= LOG_STD_MAX)  # the clamp passes these
+        grad_log_std = (grad_pre * std * noise - grad_log_prob) * in_range
+        hidden, head = self.layers(low_precision)
+        grads: list[torch.Tensor] = []
+        grad = head_backward(head, activations[-1], torch.cat([grad_pre, grad_log_std], dim=1), grads)
+        relu_stack_backward(hidden, activations, grad, grads)
+        return grads[::-1]
+
+
+def squash(mean: torch.Tensor, log_std: torch.Tensor, std: torch.Tensor,
+           noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(tanh(u), log pi) for u = mean + std * noise, log pi with the tanh Jacobian."""
+    pre_tanh = mean + std * noise
+    action = torch.tanh(pre_tanh)
+    gaussian_log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    # log(1 - tanh(u)^2) written stably: 2 * (log 2 - u - softplus(-2u))
+    jacobian = (2 * (math.log(2) - pre_tanh - torch.nn.functional.softplus(-2 * pre_tanh))).sum(-1)
+    return action, gaussian_log_prob - jacobian
 
 
 def state_dicts(owner: object, names: Sequence[str]) -> dict[str, dict]:
@@ -346,7 +426,7 @@ def weighted_mse(prediction: torch.Tensor, target: torch.Tensor, weights: torch.
 def flat_adam(net: nn.Module, lr: float, weight_decay: float = 0.0) -> FlatAdam:
     """Flatten `net`'s parameters and return a FlatAdam over them."""
     flat = flatten_parameters(net)
-    return FlatAdam(list(net.parameters()), flat, lr=lr, weight_decay=weight_decay)
+    return FlatAdam(net.flat_params, flat, lr=lr, weight_decay=weight_decay, canonical=canonical_positions(net))
 
 
 def target_copy(net: nn.Module) -> nn.Module:

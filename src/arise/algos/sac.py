@@ -18,16 +18,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from arise.bf16 import in_configured_precision
 from arise.buffers import Batch
 from arise.config import RunConfig
+from arise.manual import twin_backward, twin_forward
 from arise.nets import (
     FlatAdam,
     SquashedGaussianActor,
     TwinQCritic,
     flat_adam,
     load_state_dicts,
-    no_weight_grads,
     polyak_update,
     state_dicts,
     target_copy,
@@ -72,33 +71,47 @@ class SAC:
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.detach().exp()
 
-    def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
-        with torch.no_grad():
-            next_action, next_log_prob = self.actor.sample(next_obs)
-            next_q = torch.minimum(*self.critic_target(next_obs, next_action)) - self.alpha * next_log_prob
-            return rewards + self.config.gamma * (1.0 - terminated) * next_q
+    @torch.no_grad()
+    def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
+                  low_precision: bool = False) -> torch.Tensor:
+        next_action, next_log_prob, _ = self.actor.sample_traced(next_obs, low_precision)  # eq. 3
+        next_q, _ = twin_forward(*self.critic_target.layers(low_precision), torch.cat([next_obs, next_action], dim=1))
+        return rewards + self.config.gamma * (1.0 - terminated) * (next_q.amin(0) - self.alpha * next_log_prob)
 
-    @in_configured_precision
+    @torch.no_grad()
     def update(self, batch: Batch) -> dict[str, float]:
+        """One step of each loss above, the chain rule written out (manual.py; the autograd form
+        of the same update is the reference in tests/test_manual.py)."""
         obs, actions, rewards, next_obs, terminated = (torch.from_numpy(x).to(self.device) for x in batch[:5])
-        target = self.td_target(rewards, next_obs, terminated)
-        q1, q2 = self.critic(obs, actions)
-        assert q1.shape == target.shape == (rewards.shape[0],), f"TD shapes {q1.shape} vs {target.shape}"
-        weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)
-        critic_loss = weighted_mse(q1, target, weights) + weighted_mse(q2, target, weights)
-        self.td_errors = (q1 - target).abs().numpy(force=True)  # for prioritised replay
-        self.critic_optimizer.step(critic_loss)
+        low, n = self.config.precision == "bf16", rewards.shape[0]
+        alpha = self.alpha
 
-        action, log_prob = self.actor.sample(obs)
-        with no_weight_grads(self.critic):  # the critics' weights get no gradient
-            actor_loss = (self.alpha * log_prob - torch.minimum(*self.critic(obs, action))).mean()
-            self.actor_optimizer.step(actor_loss)
-        alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
-        self.alpha_optimizer.step(alpha_loss)
+        target = self.td_target(rewards, next_obs, terminated, low)
+
+        critic = self.critic.layers(low)  # eq. 5
+        q, trace = twin_forward(*critic, torch.cat([obs, actions], dim=1))
+        assert q.shape == (2, n) and target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
+        error = q - target
+        weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)
+        weighted_error = error if weights is None else error * weights
+        _, critic_grads = twin_backward(*critic, trace, weighted_error * (2.0 / n), weight_grads=True)
+        self.critic_optimizer.apply(critic_grads)
+        self.td_errors = error[0].abs().numpy(force=True)  # for prioritised replay
+
+        action, log_prob, actor_trace = self.actor.sample_traced(obs, low)  # eq. 7, critics fixed
+        critic = self.critic.layers(low)  # after the critics' step
+        q_policy, trace = twin_forward(*critic, torch.cat([obs, action], dim=1))
+        first_is_min = q_policy[0] <= q_policy[1]
+        grad_q = torch.stack([first_is_min, ~first_is_min]).float() * (-1.0 / n)  # d/dQ of -mean min(Q1, Q2)
+        grad_action, _ = twin_backward(*critic, trace, grad_q, weight_grads=False,
+                                       input_columns=slice(obs.shape[1], None))
+        self.actor_optimizer.apply(self.actor.sample_backward(actor_trace, grad_action.float(), alpha.item() / n, low))
+        self.alpha_optimizer.apply([-(log_prob + self.target_entropy).mean().reshape(1)])  # eq. 18
 
         polyak_update(self.critic, self.critic_target, self.config.tau)
-        values = torch.stack([critic_loss.detach(), actor_loss.detach(), q1.detach().mean(), self.alpha[0],
-                              -log_prob.detach().mean()]).tolist()
+        critic_loss = weighted_mse(q, target, weights) * 2  # both critics: the sum of two means
+        actor_loss = (alpha * log_prob - q_policy.amin(0)).mean()
+        values = torch.stack([critic_loss, actor_loss, q[0].mean(), self.alpha[0], -log_prob.mean()]).tolist()
         return dict(zip(("critic_loss", "actor_loss", "q_mean", "alpha", "entropy"), values, strict=True))
 
     def state_dict(self) -> dict[str, Any]:

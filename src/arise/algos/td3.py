@@ -17,15 +17,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from arise.bf16 import in_configured_precision
 from arise.buffers import Batch
 from arise.config import RunConfig
+from arise.manual import first_twin, plain_q_forward, plain_q_input_grad, twin_backward, twin_forward
 from arise.nets import (
     DeterministicActor,
     TwinQCritic,
     flat_adam,
     load_state_dicts,
-    no_weight_grads,
     polyak_update,
     state_dicts,
     target_copy,
@@ -73,35 +72,47 @@ class TD3:
     def reset_noise(self) -> None:
         pass  # Gaussian exploration has no state
 
-    def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
+    @torch.no_grad()
+    def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
+                  low_precision: bool = False) -> torch.Tensor:
         c = self.config
-        with torch.no_grad():
-            next_action = self.actor_target(next_obs)
-            smoothing = (torch.randn_like(next_action) * c.target_noise).clamp(-c.target_noise_clip,
-                                                                               c.target_noise_clip)
-            next_action = (next_action + smoothing).clamp(-1.0, 1.0)
-            next_q = torch.minimum(*self.critic_target(next_obs, next_action))
-            return rewards + c.gamma * (1.0 - terminated) * next_q
+        next_action, _ = self.actor_target.forward_traced(next_obs, low_precision)  # eq. 15
+        smoothing = (torch.randn_like(next_action) * c.target_noise).clamp(-c.target_noise_clip, c.target_noise_clip)
+        next_action = (next_action + smoothing).clamp(-1.0, 1.0)
+        next_q, _ = twin_forward(*self.critic_target.layers(low_precision), torch.cat([next_obs, next_action], dim=1))
+        return rewards + c.gamma * (1.0 - terminated) * next_q.amin(0)  # eq. 10
 
-    @in_configured_precision
+    @torch.no_grad()
     def update(self, batch: Batch) -> dict[str, float]:
+        """One step of the losses above, the chain rule written out (manual.py; the autograd form of
+        the same update is the reference in tests/test_manual.py)."""
+        c = self.config
         obs, actions, rewards, next_obs, terminated = (torch.from_numpy(x).to(self.device) for x in batch[:5])
-        target = self.td_target(rewards, next_obs, terminated)
-        q1, q2 = self.critic(obs, actions)
-        assert q1.shape == target.shape == (rewards.shape[0],), f"TD shapes {q1.shape} vs {target.shape}"
+        low, n = c.precision == "bf16", rewards.shape[0]
+
+        target = self.td_target(rewards, next_obs, terminated, low)
+        critic = self.critic.layers(low)
+        q, trace = twin_forward(*critic, torch.cat([obs, actions], dim=1))
+        assert q.shape == (2, n) and target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
+        error = q - target
         weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)
-        critic_loss = weighted_mse(q1, target, weights) + weighted_mse(q2, target, weights)
-        self.td_errors = (q1 - target).abs().numpy(force=True)  # for prioritised replay
-        self.critic_optimizer.step(critic_loss)
+        weighted_error = error if weights is None else error * weights
+        _, critic_grads = twin_backward(*critic, trace, weighted_error * (2.0 / n), weight_grads=True)
+        self.critic_optimizer.apply(critic_grads)
+        self.td_errors = error[0].abs().numpy(force=True)  # for prioritised replay
+
         self.updates += 1
-        if self.updates % self.config.policy_delay == 0:
-            with no_weight_grads(self.critic):  # eq. 4: for the actor's weights only
-                actor_loss = -self.critic.q1(obs, self.actor(obs)).mean()
-                self.actor_optimizer.step(actor_loss)
-            self.last_actor_loss = actor_loss.item()
-            polyak_update(self.critic, self.critic_target, self.config.tau)
-            polyak_update(self.actor, self.actor_target, self.config.tau)
-        critic_value, q_mean = torch.stack([critic_loss.detach(), q1.detach().mean()]).tolist()
+        if self.updates % c.policy_delay == 0:  # -mean Q1(s, mu(s)), critics fixed
+            action, actor_trace = self.actor.forward_traced(obs, low)
+            q1 = first_twin(*self.critic.layers(low))
+            q_policy, q_trace = plain_q_forward(*q1, torch.cat([obs, action], dim=1))
+            grad_action = plain_q_input_grad(*q1, q_trace, torch.full_like(q_policy, -1.0 / n),
+                                             slice(obs.shape[1], None))
+            self.actor_optimizer.apply(self.actor.backward_traced(actor_trace, grad_action.float(), low))
+            self.last_actor_loss = -q_policy.mean().item()
+            polyak_update(self.critic, self.critic_target, c.tau)
+            polyak_update(self.actor, self.actor_target, c.tau)
+        critic_value, q_mean = torch.stack([weighted_mse(q, target, weights) * 2, q[0].mean()]).tolist()
         return {"critic_loss": critic_value, "actor_loss": self.last_actor_loss, "q_mean": q_mean}
 
     def state_dict(self) -> dict[str, Any]:

@@ -36,7 +36,7 @@ from arise.runtime import configure
 EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
-                     "save_buffer", "description"}
+                     "save_buffer", "description", "precision"}  # precision: arithmetic only, same state
 
 
 @dataclass

@@ -94,7 +94,8 @@ class SAC:
         error = q - target
         weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)
         weighted_error = error if weights is None else error * weights
-        _, critic_grads = twin_backward(*critic, trace, weighted_error * (2.0 / n), weight_grads=True)
+        _, critic_grads = twin_backward(*critic, trace, weighted_error * (2.0 / n), weight_grads=True,
+                                        input_columns=None)
         self.critic_optimizer.apply(critic_grads)
         self.td_errors = error[0].abs().numpy(force=True)  # for prioritised replay
 

@@ -75,8 +75,8 @@ def test_resume_refuses_to_change_what_is_learnt(tmp_path, capsys) -> None:
 
 
 def test_resume_without_the_memory_refills_it_before_updating(tmp_path) -> None:
-    values = {**BASE, "save_buffer": False, "warm_up": 150}
+    values = {**BASE, "save_buffer": False, "warm_up": 150, "resume_refill": 250}
     train(validate({**values, "epochs": 3}), tmp_path, "r")
-    resumed = resume(tmp_path / "r", ["epochs=6"])
-    assert "train/critic_loss" not in resumed.history[0]  # 100 transitions < warm_up: still refilling
-    assert "train/critic_loss" in resumed.history[1]
+    resumed = resume(tmp_path / "r", ["epochs=7"])
+    assert "train/critic_loss" not in resumed.history[1]  # 200 transitions < resume_refill: still refilling
+    assert "train/critic_loss" in resumed.history[2]

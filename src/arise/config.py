@@ -112,6 +112,10 @@ class RunConfig(BaseModel):
     checkpoint_interval: int = Field(10, ge=1, description="Epochs between checkpoints.")
     save_buffer: bool = Field(False, description="Store the replay memory in checkpoints, so that "
                               "--resume continues exactly (large: obs_dim x buffer size).")
+    resume_refill: int = Field(100_000, ge=0, description="Transitions gathered with the policy before updates "
+                               "continue, when --resume finds no replay memory in the checkpoint (at least warm_up, "
+                               "at most buffer_size): a small memory gets overfitted (SAC on Humanoid-v5 collapsed "
+                               "from ~5,000 to ~400 after resuming with 10k).")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
     precision: Literal["fp32", "bf16"] = Field(

@@ -36,7 +36,7 @@ from arise.runtime import configure
 EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
-                     "save_buffer", "description", "precision"}  # precision: arithmetic only, same state
+                     "save_buffer", "resume_refill", "description", "precision"}  # precision: arithmetic only
 
 
 @dataclass
@@ -189,8 +189,9 @@ class Trainer:
         self.episode_start = payload["rng"]["episode_start"]
         if "memory" in payload:
             self.memory.load_state_dict(payload["memory"])
-        else:  # a checkpoint without its memory: refill warm_up transitions (acting on the policy) first
-            self.min_memory = max(self.config.batch_size, self.config.warm_up)
+        else:  # a checkpoint without its memory: gather transitions with the policy before updating
+            c = self.config
+            self.min_memory = max(c.batch_size, c.warm_up, min(c.resume_refill, c.buffer_size))
         return int(payload["epoch"])
 
     # --- the loop --------------------------------------------------------------------------------

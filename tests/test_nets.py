@@ -1,7 +1,5 @@
 """The hand-derived backward passes agree with autograd."""
 
-import copy
-
 import numpy as np
 import pytest
 import torch
@@ -13,30 +11,24 @@ from arise.nets import DeterministicActor, LateActionCritic, flatten_parameters,
 from .test_ddpg import ACT, OBS, random_batch
 
 
-@pytest.mark.parametrize("batch_norm", [False, True])
-def test_actor_backward_matches_autograd(batch_norm: bool) -> None:
-    actor = DeterministicActor(OBS, ACT, [7, 6, 5], batch_norm=batch_norm, dropout=0.0, generator=torch.Generator())
+def test_actor_backward_matches_autograd() -> None:
+    actor = DeterministicActor(OBS, ACT, [7, 6, 5], batch_norm=False, dropout=0.0, generator=torch.Generator())
     flatten_parameters(actor)
-    reference = copy.deepcopy(actor)  # its own running statistics: each forward in training mode moves them
     obs, upstream = torch.randn(9, OBS), torch.randn(9, ACT)
     action, trace = actor.forward_traced(obs)
-    expected_action = reference(obs)
-    torch.testing.assert_close(action, expected_action)
-    expected = torch.autograd.grad((expected_action * upstream).sum(), list(reference.parameters()))
+    torch.testing.assert_close(action, actor(obs))
+    expected = torch.autograd.grad((actor(obs) * upstream).sum(), list(actor.parameters()))
     for ours, theirs in zip(actor.backward_traced(trace, upstream), expected, strict=True):
         torch.testing.assert_close(ours, theirs)
 
 
-@pytest.mark.parametrize("batch_norm", [False, True])
-def test_critic_backward_matches_autograd(batch_norm: bool) -> None:
-    critic = LateActionCritic(OBS, ACT, [8, 7, 6], batch_norm=batch_norm, dropout=0.0)
-    flatten_parameters(critic)
-    reference = copy.deepcopy(critic)
+def test_critic_backward_matches_autograd() -> None:
+    critic = LateActionCritic(OBS, ACT, [8, 7, 6], batch_norm=False, dropout=0.0)
     obs, action, upstream = torch.randn(9, OBS), torch.randn(9, ACT, requires_grad=True), torch.randn(9)
     q, trace = critic.forward_traced(obs, action.detach())
-    expected_q = reference(obs, action)
-    torch.testing.assert_close(q, expected_q)
-    *expected, expected_action = torch.autograd.grad((expected_q * upstream).sum(), [*reference.parameters(), action])
+    torch.testing.assert_close(q, critic(obs, action))
+    *expected, expected_action = torch.autograd.grad((critic(obs, action) * upstream).sum(),
+                                                     [*critic.parameters(), action])
     grad_action, grads = critic.backward_traced(trace, upstream)
     torch.testing.assert_close(grad_action, expected_action)
     for ours, theirs in zip(grads, expected, strict=True):
@@ -44,8 +36,6 @@ def test_critic_backward_matches_autograd(batch_norm: bool) -> None:
     only_action, none = critic.backward_traced(trace, upstream, weight_grads=False)
     torch.testing.assert_close(only_action, expected_action)
     assert none == []
-    for ours, theirs in zip(critic.buffers(), reference.buffers(), strict=True):  # running statistics
-        torch.testing.assert_close(ours, theirs)
 
 
 def test_batch_norm_and_dropout_networks_are_not_plain() -> None:
@@ -54,21 +44,19 @@ def test_batch_norm_and_dropout_networks_are_not_plain() -> None:
     assert not is_plain(LateActionCritic(OBS, ACT, [4, 4], batch_norm=False, dropout=0.1))
 
 
-@pytest.mark.parametrize(("action_range", "batch_norm"), [(None, False), (2.0, False), (None, True)])
-def test_hand_update_equals_autograd_update(action_range, batch_norm: bool) -> None:
-    values = {"actor_layers": [16, 12], "critic_layers": [16, 12], "actor_batch_norm": batch_norm,
-              "critic_batch_norm": batch_norm, "critic_weight_decay": 0.01, "action_range": action_range}
+@pytest.mark.parametrize("action_range", [None, 2.0])
+def test_hand_update_equals_autograd_update(action_range) -> None:
+    values = {"actor_layers": [16, 12], "critic_layers": [16, 12], "actor_batch_norm": False,
+              "critic_batch_norm": False, "critic_weight_decay": 0.01, "action_range": action_range}
     by_hand, by_autograd = (DDPG(validate(values), OBS, ACT, seed=0) for _ in range(2))
-    by_autograd._by_hand = False
-    assert by_hand._by_hand
+    by_autograd._plain = False
+    assert by_hand._plain
     for seed in range(5):
         stats_hand, stats_auto = by_hand.update(random_batch(32, seed)), by_autograd.update(random_batch(32, seed))
         assert stats_hand == pytest.approx(stats_auto, rel=1e-4, abs=1e-6)
     for net in ("actor", "critic", "actor_target", "critic_target"):
         torch.testing.assert_close(getattr(by_hand, net).flat_parameters, getattr(by_autograd, net).flat_parameters,
                                    rtol=1e-4, atol=1e-6)
-        for ours, theirs in zip(getattr(by_hand, net).buffers(), getattr(by_autograd, net).buffers(), strict=True):
-            torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-6)  # batch-norm statistics and counts
     obs = np.zeros(OBS, np.float32)
     np.testing.assert_allclose(by_hand.act(obs, False), by_autograd.act(obs, False), rtol=1e-4, atol=1e-6)
 
@@ -77,7 +65,7 @@ def test_hand_update_equals_autograd_update_with_importance_weights() -> None:
     values = {"actor_layers": [16, 12], "critic_layers": [16, 12], "actor_batch_norm": False,
               "critic_batch_norm": False}
     by_hand, by_autograd = (DDPG(validate(values), OBS, ACT, seed=0) for _ in range(2))
-    by_autograd._by_hand = False
+    by_autograd._plain = False
     weights = np.random.default_rng(0).uniform(0.1, 1.0, 32).astype(np.float32)
     for seed in range(3):
         batch = random_batch(32, seed)._replace(weights=weights)

@@ -17,55 +17,30 @@ The twin critics of TD3 and SAC run fused: both first layers read the same input
 from __future__ import annotations
 
 import torch
-from torch import nn
 
-Layer = tuple[torch.Tensor, torch.Tensor]  # (weight, bias)
-Block = tuple[torch.Tensor, torch.Tensor, nn.BatchNorm1d | None]  # Linear -> ReLU -> [BatchNorm] (§3.2.3)
-Trace = list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]]
+Layer = tuple[torch.Tensor, torch.Tensor]
 
 
-def plain(layers: list[Layer]) -> list[Block]:
-    return [(weight, bias, None) for weight, bias in layers]
+def relu_stack_forward(hidden: list[Layer], x: torch.Tensor) -> list[torch.Tensor]:
+    """[x, relu(x W1' + b1), ...]: every layer's input and the last output, kept for backward."""
+    x = x.to(hidden[0][0].dtype)
+    activations = [x]
+    for weight, bias in hidden:
+        x = torch.addmm(bias, x, weight.t()).relu_()
+        activations.append(x)
+    return activations
 
 
-def block_stack_forward(blocks: list[Block], x: torch.Tensor, training: bool = True) -> tuple[torch.Tensor, Trace]:
-    """(the stack's output, trace): per block its input, ReLU output and, after batch norm, the
-    batch mean and inverse std (training: batch statistics, running statistics updated as
-    nn.BatchNorm1d does; otherwise the running statistics)."""
-    x = x.to(blocks[0][0].dtype)
-    trace: Trace = []
-    for weight, bias, norm in blocks:
-        relu = torch.addmm(bias, x, weight.t()).relu_()
-        if norm is None:
-            trace.append((x, relu, None, None))
-            x = relu
-            continue
-        out, mean, inverse_std = torch.native_batch_norm(relu, norm.weight, norm.bias, norm.running_mean,
-                                                         norm.running_var, training, norm.momentum, norm.eps)
-        if training:
-            norm.num_batches_tracked.add_(1)
-        trace.append((x, relu, mean, inverse_std))
-        x = out
-    return x, trace
-
-
-def block_stack_backward(blocks: list[Block], trace: Trace, grad: torch.Tensor, weight_grads: list[torch.Tensor] | None,
-                         input_columns: slice | None = slice(None)) -> torch.Tensor | None:
-    """Back through the blocks (traced in training mode) from dLoss/d(output): appends each
-    block's parameter gradients to weight_grads (last parameter first) when it is given, and
-    returns the gradient with respect to the stack's input columns `input_columns` (None: no input
-    gradient, the first layer's is never formed)."""
-    grad = grad.to(blocks[0][0].dtype)
-    for depth in range(len(blocks) - 1, -1, -1):
-        (weight, _, norm), (inputs, relu, mean, inverse_std) = blocks[depth], trace[depth]
-        if norm is not None:
-            wanted = weight_grads is not None
-            grad, grad_scale, grad_shift = torch.ops.aten.native_batch_norm_backward(
-                grad, relu, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True, norm.eps,
-                [True, wanted, wanted])
-            if wanted:
-                weight_grads += [grad_shift, grad_scale]
-        grad = torch.ops.aten.threshold_backward(grad, relu, 0)  # ReLU': grad where output > 0
+def relu_stack_backward(hidden: list[Layer], activations: list[torch.Tensor], grad: torch.Tensor,
+                        weight_grads: list[torch.Tensor] | None,
+                        input_columns: slice | None = slice(None)) -> torch.Tensor | None:
+    """Back through ReLU layers from dLoss/d(last output): appends (db, dW) pairs to weight_grads
+    (last layer first) when it is given, and returns the gradient with respect to the stack's
+    input columns `input_columns` (None: no input gradient, the first layer's is never formed)."""
+    grad = grad.to(hidden[0][0].dtype)
+    for depth in range(len(hidden) - 1, -1, -1):
+        weight, inputs, outputs = hidden[depth][0], activations[depth], activations[depth + 1]
+        grad = torch.ops.aten.threshold_backward(grad, outputs, 0)  # ReLU': grad where output > 0
         if weight_grads is not None:
             weight_grads += [grad.sum(0, dtype=torch.float32), grad.t() @ inputs]
         if depth:
@@ -98,12 +73,10 @@ def as_twins(activation: torch.Tensor) -> torch.Tensor:
 
 
 def twin_forward(hidden: list[Layer], head: Layer, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """Both critics' Q values [2, B] and what backward needs (the first layer's trace, then each
-    hidden layer's output). Shapes: hidden[0] is
+    """Both critics' Q values [2, B] and the activations backward needs. Shapes: hidden[0] is
     ([2H, in], [2H]); deeper hidden layers ([2, H', H], [2, H']); the head ([2, 1, H], [2, 1])."""
-    first_out, first_trace = block_stack_forward(plain(hidden[:1]), x)  # h1 of shape [B, 2H]
-    activations = [first_trace, first_out]
-    features = as_twins(first_out)
+    activations = relu_stack_forward(hidden[:1], x)  # [x, h1 of shape [B, 2H]]
+    features = as_twins(activations[-1])
     for weight, bias in hidden[1:]:
         features = torch.baddbmm(bias.unsqueeze(1), features, weight.transpose(1, 2)).relu_()
         activations.append(features)
@@ -132,8 +105,7 @@ def twin_backward(hidden: list[Layer], head: Layer, activations: list[torch.Tens
         grad = torch.bmm(grad, weight)
     batch = grad.shape[1]
     grad = grad.transpose(0, 1).reshape(batch, -1)  # [B, 2H], the fused first layer's layout
-    grad_x = block_stack_backward(plain(hidden[:1]), activations[0], grad, grads if weight_grads else None,
-                                  input_columns)
+    grad_x = relu_stack_backward(hidden[:1], activations[:2], grad, grads if weight_grads else None, input_columns)
     return grad_x, grads[::-1]
 
 
@@ -144,15 +116,14 @@ def first_twin(hidden: list[Layer], head: Layer) -> tuple[list[Layer], Layer]:
     return [(weight[:size], bias[:size]), *((w[0], b[0]) for w, b in hidden[1:])], (head[0][0], head[1][0])
 
 
-def plain_q_forward(hidden: list[Layer], head: Layer, x: torch.Tensor) -> tuple[torch.Tensor, tuple]:
-    """Q [B] of one plain critic and what plain_q_input_grad needs."""
-    features, trace = block_stack_forward(plain(hidden), x)
-    return head_forward(head, features).squeeze(-1), (features, trace)
+def plain_q_forward(hidden: list[Layer], head: Layer, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """Q [B] of one plain critic and its activations."""
+    activations = relu_stack_forward(hidden, x)
+    return head_forward(head, activations[-1]).squeeze(-1), activations
 
 
-def plain_q_input_grad(hidden: list[Layer], head: Layer, traced: tuple, grad_q: torch.Tensor,
+def plain_q_input_grad(hidden: list[Layer], head: Layer, activations: list[torch.Tensor], grad_q: torch.Tensor,
                        input_columns: slice) -> torch.Tensor:
     """dLoss/dx for x's columns `input_columns` given dLoss/dQ of shape [B]; no weight gradients."""
-    features, trace = traced
-    grad = head_backward(head, features, grad_q.unsqueeze(-1), None)
-    return block_stack_backward(plain(hidden), trace, grad, None, input_columns)
+    grad = head_backward(head, activations[-1], grad_q.unsqueeze(-1), None)
+    return relu_stack_backward(hidden, activations, grad, None, input_columns)

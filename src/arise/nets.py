@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from arise.bf16 import Bf16Copy
-from arise.manual import Block, Layer, block_stack_backward, block_stack_forward, head_backward, head_forward
+from arise.manual import Layer, head_backward, head_forward, relu_stack_backward, relu_stack_forward
 
 FINAL_LAYER_INIT = 3e-3  # Lillicrap et al. §7: final layers U(-3e-3, 3e-3)
 
@@ -72,11 +72,6 @@ def is_plain(module: nn.Module) -> bool:
     return all(isinstance(m, nn.Linear | nn.ReLU | nn.Sequential) for m in module.modules() if m is not module)
 
 
-def has_dropout(module: nn.Module) -> bool:
-    """Dropout is the one layer manual.py does not differentiate (batch norm it does)."""
-    return any(isinstance(m, nn.Dropout) for m in module.modules())
-
-
 def linear_layers(module: nn.Module) -> list[nn.Linear]:
     return [m for m in module if isinstance(m, nn.Linear)]
 
@@ -100,18 +95,6 @@ def module_layers(module: nn.Module, linears: list[nn.Linear], source: torch.Ten
              flat_view(module, source, m.bias, tuple(m.bias.shape))) for m in linears]
 
 
-def module_blocks(module: nn.Module, body: nn.Sequential, source: torch.Tensor) -> list[Block]:
-    """The hidden blocks of `body` (see hidden_block): each Linear with the batch norm after it, if any."""
-    blocks: list[Block] = []
-    for layer in body:
-        if isinstance(layer, nn.Linear):
-            weight, bias = module_layers(module, [layer], source)[0]
-            blocks.append((weight, bias, None))
-        elif isinstance(layer, nn.BatchNorm1d):
-            blocks[-1] = (*blocks[-1][:2], layer)
-    return blocks
-
-
 class DeterministicActor(nn.Module):
     """state -> hidden blocks -> tanh: an action in [-1, 1]^act_dim."""
 
@@ -126,26 +109,27 @@ class DeterministicActor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.out(self.body(obs)))
 
-    # Flattened networks without dropout: forward keeping a trace, then the chain rule by hand
-    # (manual.py), hidden layers in bfloat16 when low_precision. Batch norm as in training mode.
-    def layers(self, low_precision: bool = False) -> tuple[list[Block], Layer]:
+    # Plain, flattened networks only (see is_plain): forward keeping activations, then the chain
+    # rule by hand (manual.py), hidden layers in bfloat16 when low_precision.
+    def layers(self, low_precision: bool = False) -> tuple[list[Layer], Layer]:
         hidden_source, head_source = weight_sources(self, low_precision)
-        return module_blocks(self, self.body, hidden_source), module_layers(self, [self.out], head_source)[0]
+        return module_layers(self, linear_layers(self.body), hidden_source), \
+            module_layers(self, [self.out], head_source)[0]
 
-    def forward_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, tuple]:
-        blocks, head = self.layers(low_precision)
-        features, trace = block_stack_forward(blocks, obs)
-        action = head_forward(head, features).tanh_()
-        return action, (trace, features, action)
+    def forward_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        hidden, head = self.layers(low_precision)
+        activations = relu_stack_forward(hidden, obs)
+        action = head_forward(head, activations[-1]).tanh_()
+        return action, [*activations, action]
 
-    def backward_traced(self, traced: tuple, grad_action: torch.Tensor,
+    def backward_traced(self, trace: list[torch.Tensor], grad_action: torch.Tensor,
                         low_precision: bool = False) -> list[torch.Tensor]:
         """Gradients of every parameter, in parameters() order, given dLoss/daction."""
-        blocks, head = self.layers(low_precision)
-        trace, features, action = traced
+        hidden, head = self.layers(low_precision)
+        *activations, action = trace
         grads: list[torch.Tensor] = []
-        grad = head_backward(head, features, grad_action * (1 - action * action), grads)  # tanh'
-        block_stack_backward(blocks, trace, grad, grads, input_columns=None)
+        grad = head_backward(head, activations[-1], grad_action * (1 - action * action), grads)  # tanh'
+        relu_stack_backward(hidden, activations, grad, grads, input_columns=None)
         return grads[::-1]
 
 
@@ -171,34 +155,34 @@ class LateActionCritic(nn.Module):
         features = self.state_path(obs)
         return self.out(self.joint(torch.cat([features, action], dim=-1))).squeeze(-1)
 
-    # Networks without dropout: forward keeping a trace, then the chain rule by hand (manual.py).
-    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, tuple]:
-        features, state_trace = block_stack_forward(self.state_blocks, obs)
-        joint_out, joint_trace = block_stack_forward(self.joint_blocks, torch.cat([features, action], dim=-1))
-        q = head_forward((self.out.weight, self.out.bias), joint_out).squeeze(-1)
-        return q, (state_trace, joint_trace, joint_out)
+    # Plain networks only (see is_plain): forward keeping activations, then the chain rule by hand.
+    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        state_activations = relu_stack_forward(self.state_layers, obs)
+        joint_input = torch.cat([state_activations[-1], action], dim=-1)
+        joint_activations = relu_stack_forward([(self.joint[0].weight, self.joint[0].bias)], joint_input)
+        q = torch.addmm(self.out.bias, joint_activations[-1], self.out.weight.t()).squeeze(-1)
+        return q, [*state_activations, *joint_activations]
 
-    def backward_traced(self, traced: tuple, grad_q: torch.Tensor,
+    def backward_traced(self, trace: list[torch.Tensor], grad_q: torch.Tensor,
                         weight_grads: bool = True) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """(dLoss/daction, parameter gradients in parameters() order) given dLoss/dQ of shape [B].
         With weight_grads=False only the action gradient is computed (the actor's step, eq. 4)."""
-        state_trace, joint_trace, joint_out = traced
-        features = state_trace[-1][1].shape[-1]  # the state path's width; the action columns follow
-        grads: list[torch.Tensor] | None = [] if weight_grads else None
-        grad = head_backward((self.out.weight, self.out.bias), joint_out, grad_q.unsqueeze(-1), grads)
+        state_activations, joint_activations = trace[:-2], trace[-2:]
+        grad = grad_q.unsqueeze(-1)
+        features = state_activations[-1].shape[-1]
+        joint = self.joint[0]
         if not weight_grads:  # through the joint layer's action columns only
-            return block_stack_backward(self.joint_blocks, joint_trace, grad, None, slice(features, None)), []
-        grad_joint = block_stack_backward(self.joint_blocks, joint_trace, grad, grads)
-        block_stack_backward(self.state_blocks, state_trace, grad_joint[:, :features], grads, None)
+            grad_joint = torch.ops.aten.threshold_backward(grad @ self.out.weight, joint_activations[-1], 0)
+            return grad_joint @ joint.weight[:, features:], []
+        grads = [grad.sum(0), grad.t() @ joint_activations[-1]]
+        grad_joint = relu_stack_backward([(joint.weight, joint.bias)], joint_activations, grad @ self.out.weight,
+                                         grads)
+        relu_stack_backward(self.state_layers, state_activations, grad_joint[:, :features], grads, None)
         return grad_joint[:, features:], grads[::-1]
 
     @property
-    def state_blocks(self) -> list[Block]:
-        return module_blocks(self, self.state_path, self.flat_parameters)
-
-    @property
-    def joint_blocks(self) -> list[Block]:
-        return module_blocks(self, self.joint, self.flat_parameters)
+    def state_layers(self) -> list[Layer]:
+        return [(m.weight, m.bias) for m in linear_layers(self.state_path)]
 
 
 def flatten_parameters(module: nn.Module) -> torch.Tensor:
@@ -378,37 +362,37 @@ class SquashedGaussianActor(nn.Module):
         """The mean and log-std heads side by side: one [2A, H] output layer."""
         return [*self.body.parameters(), self.mean.weight, self.log_std.weight, self.mean.bias, self.log_std.bias]
 
-    def layers(self, low_precision: bool = False) -> tuple[list[Block], Layer]:
+    def layers(self, low_precision: bool = False) -> tuple[list[Layer], Layer]:
         hidden_source, head_source = weight_sources(self, low_precision)
         act_dim, features = self.mean.weight.shape
-        return module_blocks(self, self.body, hidden_source), \
+        return module_layers(self, linear_layers(self.body), hidden_source), \
             (flat_view(self, head_source, self.mean.weight, (2 * act_dim, features)),
              flat_view(self, head_source, self.mean.bias, (2 * act_dim,)))
 
     def sample_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, torch.Tensor, tuple]:
         """sample(obs) and what sample_backward needs."""
-        blocks, head = self.layers(low_precision)
-        features, trace = block_stack_forward(blocks, obs)
-        mean, raw_log_std = head_forward(head, features).chunk(2, dim=1)
+        hidden, head = self.layers(low_precision)
+        activations = relu_stack_forward(hidden, obs)
+        mean, raw_log_std = head_forward(head, activations[-1]).chunk(2, dim=1)
         log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         std = log_std.exp()
         noise = torch.randn_like(mean)
         action, log_prob = squash(mean, log_std, std, noise)
-        return action, log_prob, (trace, features, raw_log_std, std, noise, action)
+        return action, log_prob, (activations, raw_log_std, std, noise, action)
 
     def sample_backward(self, trace: tuple, grad_action: torch.Tensor, grad_log_prob: float,
                         low_precision: bool = False) -> list[torch.Tensor]:
         """Gradients of every parameter, in flat order, of a loss with dLoss/daction = grad_action
         [B, A] and dLoss/dlog_prob = grad_log_prob for every sample, the noise held fixed."""
-        blocks_trace, features, raw_log_std, std, noise, action = trace
+        activations, raw_log_std, std, noise, action = trace
         # d log_prob / d pre_tanh = 2 tanh(u) (the Jacobian term); d log_prob / d log_std = -1 directly
         grad_pre = grad_action * (1 - action * action) + (2 * grad_log_prob) * action
         in_range = (raw_log_std >= LOG_STD_MIN) & (raw_log_std <= LOG_STD_MAX)  # the clamp passes these
         grad_log_std = (grad_pre * std * noise - grad_log_prob) * in_range
-        blocks, head = self.layers(low_precision)
+        hidden, head = self.layers(low_precision)
         grads: list[torch.Tensor] = []
-        grad = head_backward(head, features, torch.cat([grad_pre, grad_log_std], dim=1), grads)
-        block_stack_backward(blocks, blocks_trace, grad, grads, input_columns=None)
+        grad = head_backward(head, activations[-1], torch.cat([grad_pre, grad_log_std], dim=1), grads)
+        relu_stack_backward(hidden, activations, grad, grads, input_columns=None)
         return grads[::-1]
 
 

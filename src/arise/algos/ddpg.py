@@ -25,7 +25,6 @@ from arise.nets import (
     DeterministicActor,
     LateActionCritic,
     flat_adam,
-    has_dropout,
     is_plain,
     load_state_dicts,
     no_weight_grads,
@@ -60,9 +59,8 @@ class DDPG:
         self.actor_optimizer = flat_adam(self.actor, config.actor_learning_rate)
         self.critic_optimizer = flat_adam(self.critic, config.critic_learning_rate, config.critic_weight_decay)
         # Batch norm and dropout act differently in train and eval mode; plain MLPs need no switching.
-        self._mode_matters = not (is_plain(self.actor) and is_plain(self.critic))
-        # manual.py differentiates Linear, ReLU and batch norm by hand; dropout goes through autograd
-        self._by_hand = not (has_dropout(self.actor) or has_dropout(self.critic))
+        self._plain = is_plain(self.actor) and is_plain(self.critic)
+        self._mode_matters = not self._plain
 
         self.rng = np.random.default_rng(seed)
         self.noise = make_noise(config.noise_type, act_dim, sigma=config.sigma, theta=config.theta,
@@ -104,7 +102,7 @@ class DDPG:
 
         target = self.td_target(rewards, next_obs, terminated)
         weights = None if batch.weights is None else self._tensor(batch.weights)
-        step = self._steps_by_hand if self._by_hand else self._steps_by_autograd
+        step = self._steps_by_hand if self._plain else self._steps_by_autograd
         critic_loss, actor_loss, q = step(obs, actions, target, weights)
         self.td_errors = (q - target).abs().numpy(force=True)  # for prioritised replay
         assert q.shape == target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
@@ -131,7 +129,7 @@ class DDPG:
     @torch.no_grad()
     def _steps_by_hand(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor,
                        weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The same two steps with the chain rule written out (~1.4x faster for plain networks here)."""
+        """The same two steps with the chain rule written out (plain networks: ~1.4x faster here)."""
         n = obs.shape[0]
         q, trace = self.critic.forward_traced(obs, actions)
         error = q - target if weights is None else (q - target) * weights

@@ -54,3 +54,25 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
     finally:
         env.close()
     assert result.mean_length == 1000 and result.mean >= 5000  # shipped at 425k steps: no falls, 5230
+
+
+def test_the_camera_follows_the_walker() -> None:
+    """Gymnasium resets MuJoCo's camera to free on every frame; follow_body keeps it on the torso."""
+    import mujoco
+
+    from arise.envs import follow_body, make_env
+
+    env = make_env("humanoid-mujoco", render_mode="rgb_array", render_size=64)
+    try:
+        env.reset(seed=0)
+        env.render()
+        data = env.unwrapped.data
+        data.qpos[:2] = (5.0, -2.0)  # carry the body 5 m forward and 2 m aside
+        mujoco.mj_forward(env.unwrapped.model, data)
+        follow_body(env)
+        env.render()
+        lookat = env.unwrapped.mujoco_renderer.viewer.cam.lookat
+        np.testing.assert_allclose(lookat, data.xpos[1])
+        assert lookat[0] == pytest.approx(5.0, abs=0.2) and lookat[1] == pytest.approx(-2.0, abs=0.2)
+    finally:
+        env.close()

@@ -88,6 +88,17 @@ def cheap_rendering(env: gym.Env) -> None:
         quality.offsamples, quality.shadowsize = 0, 0
 
 
+def follow_body(env: gym.Env) -> None:
+    """Point MuJoCo's camera at the first body (the torso) before a frame (the renderer exists after
+    the first one): Gymnasium's renderer sets
+    the camera back to free on every frame, so a tracking camera in its config never takes, and a
+    walker leaves the picture. Other simulators are left as they are."""
+    renderer = getattr(env.unwrapped, "mujoco_renderer", None)
+    viewer = getattr(renderer, "viewer", None)
+    if viewer is not None and env.unwrapped.model.nbody > 1:
+        viewer.cam.lookat[:] = env.unwrapped.data.xpos[1]
+
+
 def space_dims(env: gym.Env) -> tuple[int, int]:
     return int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from arise.algos import Algorithm
 from arise.bodies import EpisodeTracker, make_probe
-from arise.envs import cheap_rendering, make_env
+from arise.envs import cheap_rendering, follow_body, make_env
 from arise.errors import AriseError
 from arise.evaluate import EVAL_SEED_OFFSET
 
@@ -49,6 +49,8 @@ def record_episode(agent: Algorithm, env_name: str, out: Path, seed: int, fps: i
         obs, _ = env.reset(seed=seed + EVAL_SEED_OFFSET)
         agent.reset_noise()
         tracker.start()
+        env.render()  # creates the renderer, whose camera follow_body then moves
+        follow_body(env)
         frames = [env.render()]
         total, length, terminated = 0.0, 0, False
         for _ in range(max_steps):
@@ -57,6 +59,7 @@ def record_episode(agent: Algorithm, env_name: str, out: Path, seed: int, fps: i
             total += float(reward)
             length += 1
             if length % frame_skip == 0:
+                follow_body(env)
                 frames.append(env.render())
             if terminated or truncated:
                 break

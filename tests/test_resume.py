@@ -28,15 +28,22 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, batch_norm: bool) -> Non
     assert read_csv(tmp_path / "split" / "episodes.csv") == read_csv(tmp_path / "whole" / "episodes.csv")
 
 
-def test_resume_rewrites_rows_logged_after_the_checkpoint(tmp_path) -> None:
+def test_resume_rewrites_rows_logged_after_the_checkpoint(tmp_path, capsys) -> None:
     import shutil
 
+    from arise import checkpoint
+
     train(validate({**BASE, "epochs": 2}), tmp_path, "r")
-    latest = tmp_path / "r" / "checkpoints" / "latest.pt"
-    shutil.copy(latest, tmp_path / "epoch2.pt")
+    directory = tmp_path / "r" / "checkpoints"
+    latest, memory = checkpoint.load(directory / "latest.pt"), checkpoint.load(directory / "memory.pt")
+    assert "memory" not in latest  # the memory has its own file: latest.pt stays small enough to commit
+    assert memory["step"] == latest["memory_step"] == 200 and memory["memory"]["size"] == 200
+    shutil.copy(directory / "latest.pt", tmp_path / "epoch2.pt")
     resume(tmp_path / "r", ["epochs=3"])
-    shutil.copy(tmp_path / "epoch2.pt", latest)  # as if killed after logging epoch 3, before its checkpoint
+    shutil.copy(tmp_path / "epoch2.pt", directory / "latest.pt")  # as if killed after epoch 3's memory.pt
+    capsys.readouterr()
     resume(tmp_path / "r", ["epochs=4"])
+    assert "resuming without the replay memory" in capsys.readouterr().out  # memory.pt is from step 300: unused
     assert read_csv(tmp_path / "r" / "metrics.csv")["step"] == [100, 200, 300, 400]
     assert read_csv(tmp_path / "r" / "episodes.csv")["step"] == [100, 200, 300, 400]
 

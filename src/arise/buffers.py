@@ -72,9 +72,10 @@ class ReplayBuffer:
     ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
 
     def state_dict(self) -> dict[str, Any]:
-        """Tensors (not numpy arrays) so that checkpoints load with torch's weights_only=True."""
+        """Tensors (not numpy arrays) so that checkpoints load with torch's weights_only=True. They are
+        views of the memory (a 1M-transition copy costs seconds): save them before it changes."""
         n = self.size
-        state: dict[str, Any] = {name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in self.ARRAYS}
+        state: dict[str, Any] = {name: torch.from_numpy(getattr(self, name)[:n]) for name in self.ARRAYS}
         return {**state, "position": self.position, "size": n, "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

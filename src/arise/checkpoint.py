@@ -21,6 +21,7 @@ FORMAT_VERSION = 1
 CHECKPOINT_DIR = "checkpoints"
 LATEST = "latest.pt"
 BEST = "best.pt"
+MEMORY = "memory.pt"  # the replay memory (save_buffer), beside latest.pt: large, never committed
 
 
 def save(payload: dict[str, Any], path: Path) -> None:

@@ -110,8 +110,9 @@ class RunConfig(BaseModel):
     eval_interval: int = Field(10, ge=0, description="Epochs between evaluations (0: only at the end).")
     eval_episodes: int = Field(10, ge=1, description="Deterministic episodes per evaluation.")
     checkpoint_interval: int = Field(10, ge=1, description="Epochs between checkpoints.")
-    save_buffer: bool = Field(False, description="Store the replay memory in checkpoints, so that "
-                              "--resume continues exactly (large: obs_dim x buffer size).")
+    save_buffer: bool = Field(False, description="Store the replay memory with each latest checkpoint (in "
+                              "checkpoints/memory.pt), so that --resume continues exactly (large: 2 x obs_dim x "
+                              "buffer size floats; raise checkpoint_interval for big memories).")
     resume_refill: int = Field(100_000, ge=0, description="Transitions gathered with the policy before updates "
                                "continue, when --resume finds no replay memory in the checkpoint (at least warm_up, "
                                "at most buffer_size): a small memory gets overfitted (SAC on Humanoid-v5 collapsed "

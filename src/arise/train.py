@@ -163,7 +163,7 @@ class Trainer:
 
     def save_checkpoint(self, name: str, epoch: int) -> None:
         """Everything needed to continue exactly: networks, optimisers, noise, every RNG, counters,
-        and the replay memory when `save_buffer` is set."""
+        and the replay memory (in memory.pt) when `save_buffer` is set."""
         payload = {
             "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "agent": self.agent.state_dict(), "epoch": epoch, "step": self.step, "episodes": self.episodes,
@@ -172,9 +172,13 @@ class Trainer:
             "rng": {"torch": torch.get_rng_state(), "action_space": self.env.action_space.np_random.bit_generator.state,
                     "episode_start": self.episode_start},
         }
-        if self.config.save_buffer:
-            payload["memory"] = self.memory.state_dict()
-        checkpoint.save(payload, self.run_dir / checkpoint.CHECKPOINT_DIR / name)
+        directory = self.run_dir / checkpoint.CHECKPOINT_DIR
+        if self.config.save_buffer and name == checkpoint.LATEST:
+            # its own file, written first and stamped: a kill between the two writes leaves a latest.pt
+            # whose stamp does not match, and restore refills instead of pairing the wrong memory
+            checkpoint.save({"step": self.step, "memory": self.memory.state_dict()}, directory / checkpoint.MEMORY)
+            payload["memory_step"] = self.step
+        checkpoint.save(payload, directory / name)
 
     def restore(self, payload: dict[str, Any]) -> int:
         """Continue from a checkpoint of this run; returns the epoch to start at."""
@@ -187,12 +191,26 @@ class Trainer:
         torch.set_rng_state(payload["rng"]["torch"])
         self.env.action_space.np_random.bit_generator.state = payload["rng"]["action_space"]
         self.episode_start = payload["rng"]["episode_start"]
-        if "memory" in payload:
-            self.memory.load_state_dict(payload["memory"])
+        memory = self.saved_memory(payload)
+        if memory is not None:
+            self.memory.load_state_dict(memory)
         else:  # a checkpoint without its memory: gather transitions with the policy before updating
             c = self.config
             self.min_memory = max(c.batch_size, c.warm_up, min(c.resume_refill, c.buffer_size))
+            print(f"resuming without the replay memory: {self.min_memory} transitions with the policy "
+                  "before updates continue")
         return int(payload["epoch"])
+
+    def saved_memory(self, payload: dict[str, Any]) -> dict[str, Any] | None:
+        """The replay memory saved with this checkpoint: inline (older checkpoints) or memory.pt with
+        the checkpoint's stamp; None when there is none."""
+        if "memory" in payload:
+            return payload["memory"]
+        path = self.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.MEMORY
+        if payload.get("memory_step") is None or not path.is_file():
+            return None
+        saved = checkpoint.load(path)
+        return saved["memory"] if saved["step"] == payload["memory_step"] else None
 
     # --- the loop --------------------------------------------------------------------------------
     def run(self, resume: dict[str, Any] | None = None) -> TrainResult:

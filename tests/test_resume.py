@@ -87,3 +87,13 @@ def test_resume_without_the_memory_refills_it_before_updating(tmp_path) -> None:
     resumed = resume(tmp_path / "r", ["epochs=7"])
     assert "train/critic_loss" not in resumed.history[1]  # 200 transitions < resume_refill: still refilling
     assert "train/critic_loss" in resumed.history[2]
+
+
+def test_a_corrupt_memory_file_costs_the_memory_not_the_run(tmp_path, capsys) -> None:
+    train(validate({**BASE, "epochs": 2}), tmp_path, "r")
+    (tmp_path / "r" / "checkpoints" / "memory.pt").write_bytes(b"not a checkpoint")
+    capsys.readouterr()
+    result = resume(tmp_path / "r", ["epochs=4"])
+    out = capsys.readouterr().out
+    assert "memory.pt' is corrupt" in out and "resuming without the replay memory" in out
+    assert result.history[-1]["step"] == 400

@@ -209,7 +209,11 @@ class Trainer:
         path = self.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.MEMORY
         if payload.get("memory_step") is None or not path.is_file():
             return None
-        saved = checkpoint.load(path)
+        try:
+            saved = checkpoint.load(path)
+        except CheckpointError as error:  # the networks are fine: go on without the memory
+            print(f"{error}; resuming without it")
+            return None
         return saved["memory"] if saved["step"] == payload["memory_step"] else None
 
     # --- the loop --------------------------------------------------------------------------------

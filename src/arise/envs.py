@@ -82,10 +82,15 @@ def make_env(name: str, render_mode: str | None = None, render_size: int | None 
 
 def cheap_rendering(env: gym.Env) -> None:
     """MuJoCo without shadows or multisampling: ~7x faster frames on a software renderer (17 vs 122 ms
-    at 240 px here). Other simulators are left as they are."""
-    quality = getattr(getattr(getattr(env.unwrapped, "model", None), "vis", None), "quality", None)
+    at 240 px here); and floor squares 4x larger, because the camera follows the walker and a finely
+    chequered floor sliding under it is what makes a GIF large (2.3 vs 1.1 MB per 100 frames). Before
+    the first frame. Other simulators are left as they are."""
+    model = getattr(env.unwrapped, "model", None)
+    quality = getattr(getattr(model, "vis", None), "quality", None)
     if quality is not None:
         quality.offsamples, quality.shadowsize = 0, 0
+        tiled = model.mat_texrepeat > 1  # the floor's material repeats its checker texture; bodies' do not
+        model.mat_texrepeat[tiled] /= 4
 
 
 def follow_body(env: gym.Env) -> None:

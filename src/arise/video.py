@@ -78,8 +78,8 @@ def write_frames(frames: list[np.ndarray], out: Path, fps: int, size: int | None
         scale = size / max(height, width)
         shape = (max(2, round(width * scale / 2) * 2), max(2, round(height * scale / 2) * 2))  # even, for MP4
         frames = [np.asarray(Image.fromarray(f).resize(shape, Image.Resampling.LANCZOS)) for f in frames]
-    if out.suffix == ".gif":
-        images = [Image.fromarray(frame) for frame in frames]
+    if out.suffix == ".gif":  # 64 colours without dithering: dither noise differs frame to frame and doubles the file
+        images = [Image.fromarray(frame).quantize(colors=64, dither=Image.Dither.NONE) for frame in frames]
         images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     else:
         import imageio.v2 as imageio  # imageio-ffmpeg ships its own ffmpeg binary

@@ -7,8 +7,9 @@ import torch
 from arise.algos.sac import SAC
 from arise.algos.td3 import TD3
 from arise.config import validate
+from arise.flat import flat_adam
 from arise.manual import twin_backward, twin_forward
-from arise.nets import TwinQCritic, flat_adam
+from arise.nets import TwinQCritic
 
 from .test_ddpg import ACT, OBS, random_batch
 

@@ -9,14 +9,8 @@ from arise import checkpoint
 from arise.algos.ddpg import DDPG
 from arise.buffers import Batch
 from arise.config import validate
-from arise.nets import (
-    FINAL_LAYER_INIT,
-    DeterministicActor,
-    FlatAdam,
-    LateActionCritic,
-    flatten_parameters,
-    polyak_update,
-)
+from arise.flat import FlatAdam, flatten_parameters, polyak_update
+from arise.nets import FINAL_LAYER_INIT, DeterministicActor, LateActionCritic
 
 OBS, ACT = 5, 2
 

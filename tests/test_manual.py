@@ -10,8 +10,9 @@ from arise.algos.sac import SAC
 from arise.algos.td3 import TD3
 from arise.buffers import Batch
 from arise.config import validate
+from arise.flat import FlatAdam, flat_adam, polyak_update
 from arise.manual import twin_backward, twin_forward
-from arise.nets import FlatAdam, TwinQCritic, flat_adam, polyak_update, weighted_mse
+from arise.nets import TwinQCritic, weighted_mse
 
 from .test_ddpg import ACT, OBS, random_batch
 

@@ -6,7 +6,8 @@ import torch
 
 from arise.algos.ddpg import DDPG
 from arise.config import validate
-from arise.nets import DeterministicActor, LateActionCritic, flatten_parameters, is_plain
+from arise.flat import flatten_parameters
+from arise.nets import DeterministicActor, LateActionCritic, is_plain
 
 from .test_ddpg import ACT, OBS, random_batch
 

@@ -21,16 +21,14 @@ import torch
 
 from arise.buffers import Batch, range_normalize
 from arise.config import RunConfig
+from arise.flat import flat_adam, polyak_update, target_copy
 from arise.nets import (
     DeterministicActor,
     LateActionCritic,
-    flat_adam,
     is_plain,
     load_state_dicts,
     no_weight_grads,
-    polyak_update,
     state_dicts,
-    target_copy,
     weighted_mse,
 )
 from arise.noise import epsilon_at, make_noise, schedule_learning_rates, scheduled_noise_scale

@@ -20,18 +20,9 @@ import torch
 
 from arise.buffers import Batch
 from arise.config import RunConfig
+from arise.flat import FlatAdam, flat_adam, polyak_update, target_copy
 from arise.manual import twin_backward, twin_forward
-from arise.nets import (
-    FlatAdam,
-    SquashedGaussianActor,
-    TwinQCritic,
-    flat_adam,
-    load_state_dicts,
-    polyak_update,
-    state_dicts,
-    target_copy,
-    weighted_mse,
-)
+from arise.nets import SquashedGaussianActor, TwinQCritic, load_state_dicts, state_dicts, weighted_mse
 from arise.noise import schedule_learning_rates
 
 # networks and optimisers saved by name

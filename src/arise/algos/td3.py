@@ -19,17 +19,9 @@ import torch
 
 from arise.buffers import Batch
 from arise.config import RunConfig
+from arise.flat import flat_adam, polyak_update, target_copy
 from arise.manual import first_twin, plain_q_forward, plain_q_input_grad, twin_backward, twin_forward
-from arise.nets import (
-    DeterministicActor,
-    TwinQCritic,
-    flat_adam,
-    load_state_dicts,
-    polyak_update,
-    state_dicts,
-    target_copy,
-    weighted_mse,
-)
+from arise.nets import DeterministicActor, TwinQCritic, load_state_dicts, state_dicts, weighted_mse
 from arise.noise import schedule_learning_rates, scheduled_noise_scale
 
 # networks and optimisers saved by name

@@ -137,3 +137,21 @@ def test_explore_writes_observation_distribution(tmp_path, capsys) -> None:
     cos_row = rows[1].split(",")
     assert float(cos_row[1]) >= -1.0 and float(cos_row[5]) <= 1.0  # cos(theta) stays in its bounds
     assert (tmp_path / "observations.png").stat().st_size > 1000
+
+
+def test_status_reports_progress_evaluations_and_checkpoint(tmp_path, capsys) -> None:
+    from arise.config import validate
+    from arise.train import train
+
+    from .test_train import TINY
+
+    run = train(validate({**TINY, "save_buffer": True}), tmp_path, "run").run_dir
+    capsys.readouterr()
+    assert main(["status", str(run)]) == 0
+    out = capsys.readouterr().out
+    total = TINY["epochs"] * TINY["steps"]
+    assert f"progress: {total:,} of {total:,} steps" in out
+    assert "last evaluation: " in out and f"at {total:,} steps" in out
+    assert f"checkpoint: latest.pt at {total:,} steps" in out and "replay memory beside it" in out
+    assert main(["status", str(tmp_path)]) == EXIT_USER_ERROR
+    assert "is not a run directory" in capsys.readouterr().err

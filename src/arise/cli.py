@@ -1,4 +1,4 @@
-"""`arise train|evaluate|random|explore|render|export|walk|sweep|tune|plot|envs`: the command line.
+"""`arise train|evaluate|random|explore|render|export|walk|sweep|tune|plot|status|envs`: the command line.
 
 User errors (AriseError) print one line and exit with code 2; `--debug` shows the traceback.
 """
@@ -138,6 +138,12 @@ def _plot(args: argparse.Namespace) -> None:
     print(f"saved {out} and {out.with_suffix('.md')}")
 
 
+def _status(args: argparse.Namespace) -> None:
+    from arise.status import run_status
+
+    print(run_status(Path(args.run)))
+
+
 def _envs(args: argparse.Namespace) -> None:
     from arise.envs import REGISTRY, make_env, space_dims
 
@@ -259,6 +265,12 @@ def build_parser() -> argparse.ArgumentParser:
     plt_.add_argument("--out", help="PNG path (default: FIRST_PATH/TITLE.png); the table goes beside it as .md")
     plt_.add_argument("--title", help="figure title (default: the first path's name)")
     plt_.set_defaults(func=_plot)
+
+    status = sub.add_parser("status", help="where a run stands: progress, speed, evaluations, checkpoint",
+                            description="Read a run directory (safe while it trains) and print its progress, "
+                            "recent steps/s, last and best evaluation and its checkpoint files.")
+    status.add_argument("run", help="run directory")
+    status.set_defaults(func=_status)
 
     envs = sub.add_parser("envs", help="list the bodies arise knows by name")
     envs.set_defaults(func=_envs)

@@ -1,0 +1,76 @@
+"""`arise status RUN`: where a run stands, read from its files only (safe while it trains)."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+from arise import checkpoint
+from arise.errors import AriseError
+from arise.log import read_csv
+
+RECENT_EPOCHS = 10  # steps/s is the mean over these last epochs
+
+
+def _last(values: list[float]) -> tuple[int, float] | None:
+    """(row, value) of the last non-empty cell."""
+    for row in range(len(values) - 1, -1, -1):
+        if not math.isnan(values[row]):
+            return row, values[row]
+    return None
+
+
+def _age(path: Path) -> str:
+    minutes = (time.time() - path.stat().st_mtime) / 60
+    return f"{minutes:.0f} min ago" if minutes < 120 else f"{minutes / 60:.1f} h ago"
+
+
+def evaluation_line(metrics: dict[str, list[float]], row: int) -> str:
+    cells = {key: metrics[key][row] for key in ("eval/mean_return", "eval/std_return", "eval/mean_length",
+                                                 "eval/distance") if key in metrics}
+    text = f"{cells['eval/mean_return']:.1f} ± {cells.get('eval/std_return', math.nan):.1f}"
+    if not math.isnan(cells.get("eval/mean_length", math.nan)):
+        text += f", length {cells['eval/mean_length']:.0f}"
+    if not math.isnan(cells.get("eval/distance", math.nan)):
+        text += f", distance {cells['eval/distance']:.2f} m"
+    return f"{text} at {metrics['step'][row]:,.0f} steps"
+
+
+def run_status(run_dir: Path) -> str:
+    """A few lines: progress and speed, last and best evaluation, checkpoint and memory files."""
+    config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.csv"
+    if not config_path.is_file():
+        raise AriseError(f"'{run_dir}' is not a run directory (no config.json): give a directory that "
+                         "arise train created")
+    config = json.loads(config_path.read_text())
+    total = config["epochs"] * config["steps"]
+    lines = [f"{config['algorithm']} on {config['env']} ({run_dir})"]
+    metrics = read_csv(metrics_path) if metrics_path.is_file() else {}
+    if not metrics:
+        return "\n".join([*lines, "  no epoch finished yet"])
+
+    step, elapsed = metrics["step"][-1], metrics["time/elapsed_s"][-1]
+    recent = [v for v in metrics["time/sps"][-RECENT_EPOCHS:] if not math.isnan(v)]
+    sps = sum(recent) / len(recent) if recent else math.nan
+    left = (total - step) / sps / 3600 if sps > 0 and step < total else 0.0
+    lines.append(f"  progress: {step:,.0f} of {total:,} steps, {elapsed / 3600:.2f} h of training, "
+                 f"{sps:.0f} steps/s over the last {len(recent)} epochs" + (f", ~{left:.1f} h to go" if left else ""))
+    evaluations = metrics.get("eval/mean_return", [])
+    last = _last(evaluations)
+    if last is not None:
+        best_row = max((r for r, v in enumerate(evaluations) if not math.isnan(v)), key=lambda r: evaluations[r])
+        lines.append(f"  last evaluation: {evaluation_line(metrics, last[0])}")
+        lines.append(f"  best evaluation: {evaluation_line(metrics, best_row)}")
+    directory = run_dir / checkpoint.CHECKPOINT_DIR
+    latest, memory = directory / checkpoint.LATEST, directory / checkpoint.MEMORY
+    if latest.is_file():
+        saved = checkpoint.load(latest)
+        text = f"  checkpoint: {checkpoint.LATEST} at {saved['step']:,} steps, written {_age(latest)}"
+        if memory.is_file():
+            text += f"; replay memory beside it ({memory.stat().st_size / 1e9:.2f} GB)"
+        elif "memory_step" not in saved:
+            text += "; no replay memory saved (a resume refills it: see save_buffer)"
+        lines.append(text)
+    return "\n".join(lines)

@@ -113,10 +113,10 @@ class RunConfig(BaseModel):
     save_buffer: bool = Field(False, description="Store the replay memory with each latest checkpoint (in "
                               "checkpoints/memory.pt), so that --resume continues exactly (large: 2 x obs_dim x "
                               "buffer size floats; raise checkpoint_interval for big memories).")
-    resume_refill: int = Field(100_000, ge=0, description="Transitions gathered with the policy before updates "
+    resume_refill: int = Field(0, ge=0, description="Transitions gathered with the policy before updates "
                                "continue, when --resume finds no replay memory in the checkpoint (at least warm_up, "
-                               "at most buffer_size): a small memory gets overfitted (SAC on Humanoid-v5 collapsed "
-                               "from ~5,000 to ~400 after resuming with 10k).")
+                               "at most buffer_size). No size saved a trained SAC humanoid (10k and 100k both fell "
+                               "over, docs/results.md): use save_buffer for long runs.")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
     precision: Literal["fp32", "bf16"] = Field(

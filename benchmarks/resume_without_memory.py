@@ -54,7 +54,8 @@ def main() -> None:
     parser.add_argument("run", help="run directory or checkpoint file")
     parser.add_argument("--fill", type=int, default=20_000, help="transitions gathered before updating")
     parser.add_argument("--noise", type=float, default=0.0, help="act with mean + N(0, noise) instead of sampling")
-    parser.add_argument("--critic-only", type=int, default=0, help="updates with the actor frozen first")
+    parser.add_argument("--critic-only", type=int, default=0,
+                        help="updates with the actor frozen first (the temperature still adapts)")
     parser.add_argument("--precision", choices=["fp32", "bf16"], default="bf16")
     parser.add_argument("--blocks", type=int, default=4, help="blocks of 250 updates, each followed by evaluation")
     args = parser.parse_args()

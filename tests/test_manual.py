@@ -54,7 +54,8 @@ def td3_by_autograd(agent: TD3, batch: Batch) -> None:
         smoothing = (torch.randn_like(next_action) * c.target_noise).clamp(-c.target_noise_clip, c.target_noise_clip)
         next_q = torch.minimum(*agent.critic_target(next_obs, (next_action + smoothing).clamp(-1, 1)))
         target = rewards + c.gamma * (1 - terminated) * next_q
-    agent.critic_optimizer.step(critic_loss(agent, obs, actions, target, None))
+    weights = None if batch.weights is None else torch.from_numpy(batch.weights)
+    agent.critic_optimizer.step(critic_loss(agent, obs, actions, target, weights))
     agent.updates += 1
     if agent.updates % c.policy_delay == 0:
         agent.critic.requires_grad_(False)
@@ -87,14 +88,32 @@ def test_sac_by_hand_equals_sac_by_autograd(importance_weights: bool) -> None:
     assert set(stats) == {"critic_loss", "actor_loss", "q_mean", "alpha", "entropy"}
 
 
-def test_td3_by_hand_equals_td3_by_autograd() -> None:
-    config = validate({"algorithm": "td3", **SMALL, "policy_delay": 2})
-    by_hand, reference = TD3(config, OBS, ACT, seed=0), TD3(config, OBS, ACT, seed=0)
-    for seed in range(5):
+def test_sac_by_hand_equals_autograd_where_the_log_std_clamp_and_tanh_saturate() -> None:
+    config = validate({"algorithm": "sac", **SMALL, "actor_learning_rate": 1e-2})
+    by_hand, reference = SAC(config, OBS, ACT, seed=0), SAC(config, OBS, ACT, seed=0)
+    with torch.no_grad():
+        for agent in (by_hand, reference):  # log-std beyond both clamp limits, means deep in tanh's tails
+            agent.actor.log_std.bias.copy_(torch.tensor([30.0, -40.0, 0.0])[:ACT])
+            agent.actor.mean.bias.fill_(6.0)
+    for seed in range(3):
         torch.manual_seed(seed)
         by_hand.update(random_batch(32, seed))
         torch.manual_seed(seed)
-        td3_by_autograd(reference, random_batch(32, seed))
+        sac_by_autograd(reference, random_batch(32, seed))
+    assert_same_networks(by_hand, reference, ("actor", "critic", "critic_target"))
+
+
+@pytest.mark.parametrize("importance_weights", [False, True])
+def test_td3_by_hand_equals_td3_by_autograd(importance_weights: bool) -> None:
+    config = validate({"algorithm": "td3", **SMALL, "policy_delay": 2})
+    by_hand, reference = TD3(config, OBS, ACT, seed=0), TD3(config, OBS, ACT, seed=0)
+    weights = np.random.default_rng(0).uniform(0.1, 1.0, 32).astype(np.float32) if importance_weights else None
+    for seed in range(5):
+        batch = random_batch(32, seed)._replace(weights=weights)
+        torch.manual_seed(seed)
+        by_hand.update(batch)
+        torch.manual_seed(seed)
+        td3_by_autograd(reference, batch)
     assert_same_networks(by_hand, reference, ("actor", "critic", "actor_target", "critic_target"))
 
 

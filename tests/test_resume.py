@@ -43,7 +43,9 @@ def test_resume_rewrites_rows_logged_after_the_checkpoint(tmp_path, capsys) -> N
     shutil.copy(tmp_path / "epoch2.pt", directory / "latest.pt")  # as if killed after epoch 3's memory.pt
     capsys.readouterr()
     resume(tmp_path / "r", ["epochs=4"])
-    assert "resuming without the replay memory" in capsys.readouterr().out  # memory.pt is from step 300: unused
+    out = capsys.readouterr().out
+    assert "is from step 300, the checkpoint from step 200: not used" in out
+    assert "resuming without the replay memory" in out
     assert read_csv(tmp_path / "r" / "metrics.csv")["step"] == [100, 200, 300, 400]
     assert read_csv(tmp_path / "r" / "episodes.csv")["step"] == [100, 200, 300, 400]
 
@@ -95,5 +97,13 @@ def test_a_corrupt_memory_file_costs_the_memory_not_the_run(tmp_path, capsys) ->
     capsys.readouterr()
     result = resume(tmp_path / "r", ["epochs=4"])
     out = capsys.readouterr().out
-    assert "memory.pt' is corrupt" in out and "resuming without the replay memory" in out
+    assert "memory.pt' is unreadable: not used" in out and "resuming without the replay memory" in out
     assert result.history[-1]["step"] == 400
+
+
+def test_turning_save_buffer_off_removes_the_memory_file(tmp_path) -> None:
+    train(validate({**BASE, "epochs": 2}), tmp_path, "r")
+    memory = tmp_path / "r" / "checkpoints" / "memory.pt"
+    assert memory.is_file()
+    resume(tmp_path / "r", ["epochs=4", "save_buffer=false"])
+    assert not memory.exists()  # it would never be used again: latest.pt no longer names it

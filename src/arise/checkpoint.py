@@ -55,10 +55,11 @@ def resolve(path: str | Path, which: str = LATEST) -> Path:
     return path
 
 
-def load(path: str | Path, which: str = LATEST) -> dict[str, Any]:
+def load(path: str | Path, which: str = LATEST, mmap: bool = False) -> dict[str, Any]:
+    """The checkpoint's dict; `mmap` maps tensors from the file instead of reading them all."""
     file = resolve(path, which)
     try:
-        payload = torch.load(file, map_location="cpu", weights_only=True)
+        payload = torch.load(file, map_location="cpu", weights_only=True, mmap=mmap)
     except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError) as error:
         first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({first_line}); "

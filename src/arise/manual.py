@@ -7,8 +7,8 @@ out here and checked against autograd in tests/test_nets.py and tests/test_manua
 A layer is a (weight, bias) pair. Hidden layers run in the dtype of the weights they are given (float32,
 or the bfloat16 copy of bf16.py: activations then stay bfloat16 from layer to layer); output layers
 ("heads") always run in float32, because Q values of a few hundred would be rounded to steps of 2 in
-bfloat16. Weight gradients come back in the layers' dtype (FlatAdam.apply casts them as it copies),
-last layer first from the backward functions.
+bfloat16. Weight-matrix gradients come back in the layers' dtype, bias gradients in float32
+(FlatAdam.apply casts as it copies), last layer first from the backward functions.
 
 The twin critics of TD3 and SAC run fused: both first layers read the same input, so they are one
 [2H, in] product; each deeper layer is one batched product over a leading dimension of 2.

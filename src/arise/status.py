@@ -66,11 +66,15 @@ def run_status(run_dir: Path) -> str:
     directory = run_dir / checkpoint.CHECKPOINT_DIR
     latest, memory = directory / checkpoint.LATEST, directory / checkpoint.MEMORY
     if latest.is_file():
-        saved = checkpoint.load(latest)
+        saved = checkpoint.load(latest, mmap=True)  # old checkpoints may hold gigabytes of memory inline
         text = f"  checkpoint: {checkpoint.LATEST} at {saved['step']:,} steps, written {_age(latest)}"
-        if memory.is_file():
-            text += f"; replay memory beside it ({memory.stat().st_size / 1e9:.2f} GB)"
-        elif "memory_step" not in saved:
+        if "memory" in saved:
+            text += "; the replay memory inside it"
+        elif saved.get("memory_step") is None:
             text += "; no replay memory saved (a resume refills it: see save_buffer)"
+        elif memory.is_file():
+            text += f"; replay memory beside it ({checkpoint.MEMORY}, {memory.stat().st_size / 1e9:.2f} GB)"
+        else:
+            text += f"; its {checkpoint.MEMORY} is missing (a resume refills the memory)"
         lines.append(text)
     return "\n".join(lines)

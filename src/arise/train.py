@@ -178,6 +178,8 @@ class Trainer:
             # whose stamp does not match, and restore refills instead of pairing the wrong memory
             checkpoint.save({"step": self.step, "memory": self.memory.state_dict()}, directory / checkpoint.MEMORY)
             payload["memory_step"] = self.step
+        elif name == checkpoint.LATEST:  # save_buffer turned off on resume: an old memory.pt is never used again
+            (directory / checkpoint.MEMORY).unlink(missing_ok=True)
         checkpoint.save(payload, directory / name)
 
     def restore(self, payload: dict[str, Any]) -> int:
@@ -211,10 +213,14 @@ class Trainer:
             return None
         try:
             saved = checkpoint.load(path)
-        except CheckpointError as error:  # the networks are fine: go on without the memory
-            print(f"{error}; resuming without it")
+        except CheckpointError:  # the networks are fine: go on without the memory
+            print(f"the replay memory '{path}' is unreadable: not used")
             return None
-        return saved["memory"] if saved["step"] == payload["memory_step"] else None
+        if saved.get("step") != payload["memory_step"] or not isinstance(saved.get("memory"), dict):
+            print(f"the replay memory '{path}' is from step {saved.get('step')}, the checkpoint from step "
+                  f"{payload['memory_step']}: not used")
+            return None
+        return saved["memory"]
 
     # --- the loop --------------------------------------------------------------------------------
     def run(self, resume: dict[str, Any] | None = None) -> TrainResult:

@@ -93,7 +93,7 @@ class SAC:
         action, log_prob, actor_trace = self.actor.sample_traced(obs, low)  # eq. 7, critics fixed
         critic = self.critic.layers(low)  # after the critics' step
         q_policy, trace = twin_forward(*critic, torch.cat([obs, action], dim=1))
-        first_is_min = q_policy[0] <= q_policy[1]
+        first_is_min = q_policy[0] <= q_policy[1]  # a tie (rare: float32 heads) sends it all to Q1
         grad_q = torch.stack([first_is_min, ~first_is_min]).float() * (-1.0 / n)  # d/dQ of -mean min(Q1, Q2)
         grad_action, _ = twin_backward(*critic, trace, grad_q, weight_grads=False,
                                        input_columns=slice(obs.shape[1], None))

@@ -94,10 +94,10 @@ def cheap_rendering(env: gym.Env) -> None:
 
 
 def follow_body(env: gym.Env) -> None:
-    """Point MuJoCo's camera at the first body (the torso) before a frame (the renderer exists after
-    the first one): Gymnasium's renderer sets
-    the camera back to free on every frame, so a tracking camera in its config never takes, and a
-    walker leaves the picture. Other simulators are left as they are."""
+    """Point MuJoCo's camera at the first body (the torso) before a frame; the renderer exists after
+    the first frame. Gymnasium's renderer sets the camera back to free on every frame, so a tracking
+    camera in its config never takes and a walker leaves the picture. Other simulators are left as
+    they are."""
     renderer = getattr(env.unwrapped, "mujoco_renderer", None)
     viewer = getattr(renderer, "viewer", None)
     if viewer is not None and env.unwrapped.model.nbody > 1:

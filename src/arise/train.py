@@ -173,13 +173,14 @@ class Trainer:
                     "episode_start": self.episode_start},
         }
         directory = self.run_dir / checkpoint.CHECKPOINT_DIR
-        if self.config.save_buffer and name == checkpoint.LATEST:
+        memory = directory / checkpoint.MEMORY
+        if name == checkpoint.LATEST and self.config.save_buffer:
             # its own file, written first and stamped: a kill between the two writes leaves a latest.pt
             # whose stamp does not match, and restore refills instead of pairing the wrong memory
-            checkpoint.save({"step": self.step, "memory": self.memory.state_dict()}, directory / checkpoint.MEMORY)
+            checkpoint.save({"step": self.step, "memory": self.memory.state_dict()}, memory)
             payload["memory_step"] = self.step
         elif name == checkpoint.LATEST:  # save_buffer turned off on resume: an old memory.pt is never used again
-            (directory / checkpoint.MEMORY).unlink(missing_ok=True)
+            memory.unlink(missing_ok=True)
         checkpoint.save(payload, directory / name)
 
     def restore(self, payload: dict[str, Any]) -> int:

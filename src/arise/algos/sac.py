@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from arise.algos.twin_critics import critics_step
 from arise.buffers import Batch
 from arise.config import RunConfig
 from arise.flat import FlatAdam, flat_adam, polyak_update, target_copy
 from arise.manual import twin_backward, twin_forward
-from arise.nets import SquashedGaussianActor, TwinQCritic, load_state_dicts, state_dicts, weighted_mse
+from arise.nets import SquashedGaussianActor, TwinQCritic, load_state_dicts, state_dicts
 from arise.noise import schedule_learning_rates
 
 # networks and optimisers saved by name
@@ -79,16 +80,9 @@ class SAC:
 
         target = self.td_target(rewards, next_obs, terminated, low)
 
-        critic = self.critic.layers(low)  # eq. 5
-        q, trace = twin_forward(*critic, torch.cat([obs, actions], dim=1))
-        assert q.shape == (2, n) and target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
-        error = q - target
-        weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)
-        weighted_error = error if weights is None else error * weights
-        _, critic_grads = twin_backward(*critic, trace, weighted_error * (2.0 / n), weight_grads=True,
-                                        input_columns=None)
-        self.critic_optimizer.apply(critic_grads)
-        self.td_errors = error[0].abs().numpy(force=True)  # for prioritised replay
+        weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)  # eq. 5
+        q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,
+                                                      weights, low)
 
         action, log_prob, actor_trace = self.actor.sample_traced(obs, low)  # eq. 7, critics fixed
         critic = self.critic.layers(low)  # after the critics' step
@@ -101,7 +95,6 @@ class SAC:
         self.alpha_optimizer.apply([-(log_prob + self.target_entropy).mean().reshape(1)])  # eq. 18
 
         polyak_update(self.critic, self.critic_target, self.config.tau)
-        critic_loss = weighted_mse(q, target, weights) * 2  # both critics: the sum of two means
         actor_loss = (alpha * log_prob - q_policy.amin(0)).mean()
         values = torch.stack([critic_loss, actor_loss, q[0].mean(), self.alpha[0], -log_prob.mean()]).tolist()
         return dict(zip(("critic_loss", "actor_loss", "q_mean", "alpha", "entropy"), values, strict=True))

@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from arise.algos.twin_critics import critics_step
 from arise.buffers import Batch
 from arise.config import RunConfig
 from arise.flat import flat_adam, polyak_update, target_copy
-from arise.manual import first_twin, plain_q_forward, plain_q_input_grad, twin_backward, twin_forward
-from arise.nets import DeterministicActor, TwinQCritic, load_state_dicts, state_dicts, weighted_mse
+from arise.manual import first_twin, plain_q_forward, plain_q_input_grad, twin_forward
+from arise.nets import DeterministicActor, TwinQCritic, load_state_dicts, state_dicts
 from arise.noise import schedule_learning_rates, scheduled_noise_scale
 
 # networks and optimisers saved by name
@@ -83,16 +84,9 @@ class TD3:
         low, n = c.precision == "bf16", rewards.shape[0]
 
         target = self.td_target(rewards, next_obs, terminated, low)
-        critic = self.critic.layers(low)
-        q, trace = twin_forward(*critic, torch.cat([obs, actions], dim=1))
-        assert q.shape == (2, n) and target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
-        error = q - target
         weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)
-        weighted_error = error if weights is None else error * weights
-        _, critic_grads = twin_backward(*critic, trace, weighted_error * (2.0 / n), weight_grads=True,
-                                        input_columns=None)
-        self.critic_optimizer.apply(critic_grads)
-        self.td_errors = error[0].abs().numpy(force=True)  # for prioritised replay
+        q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,
+                                                      weights, low)
 
         self.updates += 1
         if self.updates % c.policy_delay == 0:  # -mean Q1(s, mu(s)), critics fixed
@@ -105,7 +99,7 @@ class TD3:
             self.last_actor_loss = -q_policy.mean().item()
             polyak_update(self.critic, self.critic_target, c.tau)
             polyak_update(self.actor, self.actor_target, c.tau)
-        critic_value, q_mean = torch.stack([weighted_mse(q, target, weights) * 2, q[0].mean()]).tolist()
+        critic_value, q_mean = torch.stack([critic_loss, q[0].mean()]).tolist()
         return {"critic_loss": critic_value, "actor_loss": self.last_actor_loss, "q_mean": q_mean}
 
     def state_dict(self) -> dict[str, Any]:

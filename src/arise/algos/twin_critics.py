@@ -1,0 +1,28 @@
+"""The clipped double-Q critics' step that TD3 and SAC share (eq. 5 of SAC, the critic loss of TD3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from arise.flat import FlatAdam
+from arise.manual import twin_backward, twin_forward
+from arise.nets import TwinQCritic, weighted_mse
+
+
+def critics_step(critic: TwinQCritic, optimizer: FlatAdam, obs: torch.Tensor, actions: torch.Tensor,
+                 target: torch.Tensor, weights: torch.Tensor | None,
+                 low_precision: bool) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """One Adam step on mean (y - Q1)^2 + mean (y - Q2)^2 (each term scaled by its importance weight
+    under PER), the chain rule by hand. Returns (Q of both critics [2, B] before the step, the loss,
+    |Q1 - y| for prioritised replay)."""
+    n = target.shape[0]
+    layers = critic.layers(low_precision)
+    q, trace = twin_forward(*layers, torch.cat([obs, actions], dim=1))
+    assert q.shape == (2, n) and target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
+    error = q - target
+    weighted_error = error if weights is None else error * weights
+    _, grads = twin_backward(*layers, trace, weighted_error * (2.0 / n), weight_grads=True, input_columns=None)
+    optimizer.apply(grads)
+    loss = weighted_mse(q, target, weights) * 2  # both critics: the sum of two means
+    return q, loss, error[0].abs().numpy(force=True)

@@ -36,6 +36,8 @@ def test_walk_renders_the_shipped_humanoid(tmp_path, capsys) -> None:
     assert str(out) in capsys.readouterr().out
     with Image.open(out) as gif:
         assert gif.n_frames >= 10 and max(gif.size) == 240
+        gif.seek(5)
+        assert len(gif.convert("RGB").getcolors(4096)) <= 64  # a small palette without dithering keeps GIFs small
     assert main(["walk", "--body", "pendulum", "--out", str(out)]) == EXIT_USER_ERROR
     assert "no policy is shipped for 'pendulum'; shipped: humanoid-mujoco" in capsys.readouterr().err
 
@@ -74,5 +76,22 @@ def test_the_camera_follows_the_walker() -> None:
         lookat = env.unwrapped.mujoco_renderer.viewer.cam.lookat
         np.testing.assert_allclose(lookat, data.xpos[1])
         assert lookat[0] == pytest.approx(5.0, abs=0.2) and lookat[1] == pytest.approx(-2.0, abs=0.2)
+    finally:
+        env.close()
+
+
+def test_cheap_rendering_drops_shadows_and_coarsens_only_the_floor() -> None:
+    from arise.envs import cheap_rendering, make_env
+
+    env = make_env("humanoid-mujoco", render_mode="rgb_array", render_size=64)
+    try:
+        model = env.unwrapped.model
+        before = model.mat_texrepeat.copy()
+        cheap_rendering(env)
+        assert model.vis.quality.shadowsize == 0 and model.vis.quality.offsamples == 0
+        floor = before > 1
+        assert floor.any() and (~floor).any()
+        np.testing.assert_allclose(model.mat_texrepeat[floor], before[floor] / 4)  # 4x larger floor squares
+        np.testing.assert_array_equal(model.mat_texrepeat[~floor], before[~floor])  # bodies' materials untouched
     finally:
         env.close()

@@ -7,29 +7,51 @@ import torch
 from arise.algos.ddpg import DDPG
 from arise.config import validate
 from arise.flat import flatten_parameters
-from arise.nets import DeterministicActor, LateActionCritic, is_plain
+from arise.nets import DeterministicActor, LateActionCritic, by_hand_supported
 
 from .test_ddpg import ACT, OBS, random_batch
 
 
-def test_actor_backward_matches_autograd() -> None:
-    actor = DeterministicActor(OBS, ACT, [7, 6, 5], batch_norm=False, dropout=0.0, generator=torch.Generator())
-    flatten_parameters(actor)
+def twin_modules(module_class: type, batch_norm: bool, hidden: list[int]) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """(a flattened network for the passes by hand, the same network for autograd), identical weights
+    and running statistics (batch norm moves them in both)."""
+    ours, reference = (module_class(OBS, ACT, hidden, batch_norm=batch_norm, dropout=0.0,
+                                    generator=torch.Generator().manual_seed(3)) for _ in range(2))
+    flatten_parameters(ours)
+    return ours, reference
+
+
+def assert_same_running_statistics(ours: torch.nn.Module, reference: torch.nn.Module) -> None:
+    for mine, theirs in zip(ours.buffers(), reference.buffers(), strict=True):
+        torch.testing.assert_close(mine, theirs)
+
+
+@pytest.mark.parametrize("batch_norm", [False, True])
+def test_actor_backward_matches_autograd(batch_norm: bool) -> None:
+    actor, reference = twin_modules(DeterministicActor, batch_norm, [7, 6, 5])
     obs, upstream = torch.randn(9, OBS), torch.randn(9, ACT)
     action, trace = actor.forward_traced(obs)
-    torch.testing.assert_close(action, actor(obs))
-    expected = torch.autograd.grad((actor(obs) * upstream).sum(), list(actor.parameters()))
+    expected_action = reference(obs)  # train mode: batch statistics, running ones moved once
+    torch.testing.assert_close(action, expected_action)
+    assert_same_running_statistics(actor, reference)
+    expected = torch.autograd.grad((expected_action * upstream).sum(), list(reference.parameters()))
     for ours, theirs in zip(actor.backward_traced(trace, upstream), expected, strict=True):
         torch.testing.assert_close(ours, theirs)
+    # eval mode reads the running statistics and moves nothing
+    torch.testing.assert_close(actor.forward_traced(obs, training=False)[0], reference.eval()(obs))
+    assert_same_running_statistics(actor, reference)
 
 
-def test_critic_backward_matches_autograd() -> None:
-    critic = LateActionCritic(OBS, ACT, [8, 7, 6], batch_norm=False, dropout=0.0)
+@pytest.mark.parametrize("batch_norm", [False, True])
+def test_critic_backward_matches_autograd(batch_norm: bool) -> None:
+    critic, reference = twin_modules(LateActionCritic, batch_norm, [8, 7, 6])
     obs, action, upstream = torch.randn(9, OBS), torch.randn(9, ACT, requires_grad=True), torch.randn(9)
     q, trace = critic.forward_traced(obs, action.detach())
-    torch.testing.assert_close(q, critic(obs, action))
-    *expected, expected_action = torch.autograd.grad((critic(obs, action) * upstream).sum(),
-                                                     [*critic.parameters(), action])
+    expected_q = reference(obs, action)
+    torch.testing.assert_close(q, expected_q)
+    assert_same_running_statistics(critic, reference)
+    *expected, expected_action = torch.autograd.grad((expected_q * upstream).sum(),
+                                                     [*reference.parameters(), action])
     grad_action, grads = critic.backward_traced(trace, upstream)
     torch.testing.assert_close(grad_action, expected_action)
     for ours, theirs in zip(grads, expected, strict=True):
@@ -39,25 +61,33 @@ def test_critic_backward_matches_autograd() -> None:
     assert none == []
 
 
-def test_batch_norm_and_dropout_networks_are_not_plain() -> None:
-    assert is_plain(DeterministicActor(OBS, ACT, [4, 4], batch_norm=False, dropout=0.0))
-    assert not is_plain(DeterministicActor(OBS, ACT, [4, 4], batch_norm=True, dropout=0.0))
-    assert not is_plain(LateActionCritic(OBS, ACT, [4, 4], batch_norm=False, dropout=0.1))
+def test_only_dropout_networks_need_autograd() -> None:
+    assert by_hand_supported(DeterministicActor(OBS, ACT, [4, 4], batch_norm=False, dropout=0.0))
+    assert by_hand_supported(LateActionCritic(OBS, ACT, [4, 4], batch_norm=True, dropout=0.0))
+    assert not by_hand_supported(LateActionCritic(OBS, ACT, [4, 4], batch_norm=False, dropout=0.1))
+    dropout_agent = DDPG(validate({"actor_layers": [8, 8], "critic_layers": [8, 8], "dropout": 0.1}), OBS, ACT, 0)
+    assert not dropout_agent._by_hand
 
 
-@pytest.mark.parametrize("action_range", [None, 2.0])
-def test_hand_update_equals_autograd_update(action_range) -> None:
-    values = {"actor_layers": [16, 12], "critic_layers": [16, 12], "actor_batch_norm": False,
-              "critic_batch_norm": False, "critic_weight_decay": 0.01, "action_range": action_range}
+@pytest.mark.parametrize(("action_range", "batch_norm"), [(None, False), (2.0, False), (2.0, True)])
+def test_hand_update_equals_autograd_update(action_range: float | None, batch_norm: bool) -> None:
+    """With batch norm (the report's Table 1 networks) the running statistics and batch counts move
+    as on autograd's path too: twice per update in the critic, once in the actor, soft-updated after."""
+    values = {"actor_layers": [16, 12], "critic_layers": [16, 12], "actor_batch_norm": batch_norm,
+              "critic_batch_norm": batch_norm, "critic_weight_decay": 0.01, "action_range": action_range}
     by_hand, by_autograd = (DDPG(validate(values), OBS, ACT, seed=0) for _ in range(2))
-    by_autograd._plain = False
-    assert by_hand._plain
+    by_autograd._by_hand = False
+    assert by_hand._by_hand
     for seed in range(5):
         stats_hand, stats_auto = by_hand.update(random_batch(32, seed)), by_autograd.update(random_batch(32, seed))
         assert stats_hand == pytest.approx(stats_auto, rel=1e-4, abs=1e-6)
     for net in ("actor", "critic", "actor_target", "critic_target"):
         torch.testing.assert_close(getattr(by_hand, net).flat_parameters, getattr(by_autograd, net).flat_parameters,
                                    rtol=1e-4, atol=1e-6)
+        for ours, theirs in zip(getattr(by_hand, net).buffers(), getattr(by_autograd, net).buffers(), strict=True):
+            torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-6)
+    if batch_norm:
+        assert int(by_hand.critic.state_path[2].num_batches_tracked) == 10  # two forwards per update
     obs = np.zeros(OBS, np.float32)
     np.testing.assert_allclose(by_hand.act(obs, False), by_autograd.act(obs, False), rtol=1e-4, atol=1e-6)
 
@@ -66,7 +96,7 @@ def test_hand_update_equals_autograd_update_with_importance_weights() -> None:
     values = {"actor_layers": [16, 12], "critic_layers": [16, 12], "actor_batch_norm": False,
               "critic_batch_norm": False}
     by_hand, by_autograd = (DDPG(validate(values), OBS, ACT, seed=0) for _ in range(2))
-    by_autograd._plain = False
+    by_autograd._by_hand = False
     weights = np.random.default_rng(0).uniform(0.1, 1.0, 32).astype(np.float32)
     for seed in range(3):
         batch = random_batch(32, seed)._replace(weights=weights)

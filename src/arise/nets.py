@@ -15,6 +15,7 @@ from torch import nn
 
 from arise.flat import flat_view, module_layers, weight_sources
 from arise.manual import Layer, head_backward, head_forward, relu_stack_backward, relu_stack_forward
+from arise.manual_norm import NormBlock, norm_stack_backward, norm_stack_forward
 
 FINAL_LAYER_INIT = 3e-3  # Lillicrap et al. §7: final layers U(-3e-3, 3e-3)
 
@@ -67,13 +68,28 @@ def no_weight_grads(module: nn.Module) -> Iterator[None]:
         module.requires_grad_(True)
 
 
-def is_plain(module: nn.Module) -> bool:
-    """Only Linear and ReLU layers: the hand-derived passes of manual.py apply."""
-    return all(isinstance(m, nn.Linear | nn.ReLU | nn.Sequential) for m in module.modules() if m is not module)
+def by_hand_supported(module: nn.Module) -> bool:
+    """Only Linear, ReLU and BatchNorm1d layers (no dropout): the hand-derived passes apply."""
+    return all(isinstance(m, nn.Linear | nn.ReLU | nn.BatchNorm1d | nn.Sequential)
+               for m in module.modules() if m is not module)
 
 
 def linear_layers(module: nn.Module) -> list[nn.Linear]:
     return [m for m in module if isinstance(m, nn.Linear)]
+
+
+def norm_blocks(module: nn.Module, stack: nn.Sequential, source: torch.Tensor) -> list[NormBlock]:
+    """The hidden blocks of `stack` (part of flattened `module`): (weight, bias) views of `source`
+    with the batch norm that follows each, or None."""
+    linears = linear_layers(stack)
+    norms: list[nn.BatchNorm1d | None] = [None] * len(linears)
+    for m in stack:
+        if isinstance(m, nn.Linear):
+            index = linears.index(m)
+        elif isinstance(m, nn.BatchNorm1d):
+            norms[index] = m
+    return [(weight, bias, norm) for (weight, bias), norm in zip(module_layers(module, linears, source), norms,
+                                                                 strict=True)]
 
 
 class DeterministicActor(nn.Module):
@@ -90,27 +106,28 @@ class DeterministicActor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.out(self.body(obs)))
 
-    # Plain, flattened networks only (see is_plain): forward keeping activations, then the chain
-    # rule by hand (manual.py), hidden layers in bfloat16 when low_precision.
-    def layers(self, low_precision: bool = False) -> tuple[list[Layer], Layer]:
+    # Flattened networks without dropout only (see by_hand_supported): forward keeping what backward
+    # needs, then the chain rule by hand (manual_norm.py), hidden layers in bfloat16 when low_precision.
+    def blocks(self, low_precision: bool = False) -> tuple[list[NormBlock], Layer]:
         hidden_source, head_source = weight_sources(self, low_precision)
-        return module_layers(self, linear_layers(self.body), hidden_source), \
-            module_layers(self, [self.out], head_source)[0]
+        return norm_blocks(self, self.body, hidden_source), module_layers(self, [self.out], head_source)[0]
 
-    def forward_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        hidden, head = self.layers(low_precision)
-        activations = relu_stack_forward(hidden, obs)
-        action = head_forward(head, activations[-1]).tanh_()
-        return action, [*activations, action]
+    def forward_traced(self, obs: torch.Tensor, low_precision: bool = False,
+                       training: bool = True) -> tuple[torch.Tensor, tuple]:
+        """The action and what backward_traced needs; batch norm in train or eval mode."""
+        hidden, head = self.blocks(low_precision)
+        features, trace = norm_stack_forward(hidden, obs, training)
+        action = head_forward(head, features).tanh_()
+        return action, (trace, features, action)
 
-    def backward_traced(self, trace: list[torch.Tensor], grad_action: torch.Tensor,
+    def backward_traced(self, trace: tuple, grad_action: torch.Tensor,
                         low_precision: bool = False) -> list[torch.Tensor]:
         """Gradients of every parameter, in parameters() order, given dLoss/daction."""
-        hidden, head = self.layers(low_precision)
-        *activations, action = trace
+        hidden, head = self.blocks(low_precision)
+        block_trace, features, action = trace
         grads: list[torch.Tensor] = []
-        grad = head_backward(head, activations[-1], grad_action * (1 - action * action), grads)  # tanh'
-        relu_stack_backward(hidden, activations, grad, grads, input_columns=None)
+        grad = head_backward(head, features, grad_action * (1 - action * action), grads)  # tanh'
+        norm_stack_backward(hidden, block_trace, grad, grads)
         return grads[::-1]
 
 
@@ -136,34 +153,37 @@ class LateActionCritic(nn.Module):
         features = self.state_path(obs)
         return self.out(self.joint(torch.cat([features, action], dim=-1))).squeeze(-1)
 
-    # Plain networks only (see is_plain): forward keeping activations, then the chain rule by hand.
-    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        state_activations = relu_stack_forward(self.state_layers, obs)
-        joint_input = torch.cat([state_activations[-1], action], dim=-1)
-        joint_activations = relu_stack_forward([(self.joint[0].weight, self.joint[0].bias)], joint_input)
-        q = torch.addmm(self.out.bias, joint_activations[-1], self.out.weight.t()).squeeze(-1)
-        return q, [*state_activations, *joint_activations]
+    # Flattened networks without dropout only (see by_hand_supported): the chain rule by hand.
+    # (float32 only: bfloat16 gained nothing at the report's batch of 64, docs/results.md)
+    def blocks(self) -> tuple[list[NormBlock], list[Layer], Layer]:
+        """(state path, joint layer, head) as views of the flat parameters."""
+        flat = self.flat_parameters
+        return (norm_blocks(self, self.state_path, flat), module_layers(self, [self.joint[0]], flat),
+                module_layers(self, [self.out], flat)[0])
 
-    def backward_traced(self, trace: list[torch.Tensor], grad_q: torch.Tensor,
+    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor,
+                       training: bool = True) -> tuple[torch.Tensor, tuple]:
+        """Q [B] and what backward_traced needs; batch norm in train or eval mode."""
+        state_path, joint, head = self.blocks()
+        features, state_trace = norm_stack_forward(state_path, obs, training)
+        joint_activations = relu_stack_forward(joint, torch.cat([features, action], dim=-1))
+        return head_forward(head, joint_activations[-1]).squeeze(-1), (state_trace, joint_activations)
+
+    def backward_traced(self, trace: tuple, grad_q: torch.Tensor,
                         weight_grads: bool = True) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """(dLoss/daction, parameter gradients in parameters() order) given dLoss/dQ of shape [B].
-        With weight_grads=False only the action gradient is computed (the actor's step, eq. 4)."""
-        state_activations, joint_activations = trace[:-2], trace[-2:]
-        grad = grad_q.unsqueeze(-1)
-        features = state_activations[-1].shape[-1]
-        joint = self.joint[0]
+        """(dLoss/daction, parameter gradients in parameters() order) given dLoss/dQ of shape [B]
+        (training mode). With weight_grads=False only the action gradient is computed (the actor's
+        step, eq. 4)."""
+        state_path, joint, head = self.blocks()
+        state_trace, joint_activations = trace
+        features = state_trace[-1][1].shape[-1]  # the state path's width; the action's columns follow
+        grads: list[torch.Tensor] = []
+        grad = head_backward(head, joint_activations[-1], grad_q.unsqueeze(-1), grads if weight_grads else None)
         if not weight_grads:  # through the joint layer's action columns only
-            grad_joint = torch.ops.aten.threshold_backward(grad @ self.out.weight, joint_activations[-1], 0)
-            return grad_joint @ joint.weight[:, features:], []
-        grads = [grad.sum(0), grad.t() @ joint_activations[-1]]
-        grad_joint = relu_stack_backward([(joint.weight, joint.bias)], joint_activations, grad @ self.out.weight,
-                                         grads)
-        relu_stack_backward(self.state_layers, state_activations, grad_joint[:, :features], grads, None)
+            return relu_stack_backward(joint, joint_activations, grad, None, slice(features, None)), []
+        grad_joint = relu_stack_backward(joint, joint_activations, grad, grads)
+        norm_stack_backward(state_path, state_trace, grad_joint[:, :features], grads)
         return grad_joint[:, features:], grads[::-1]
-
-    @property
-    def state_layers(self) -> list[Layer]:
-        return [(m.weight, m.bias) for m in linear_layers(self.state_path)]
 
 
 class QCritic(nn.Module):

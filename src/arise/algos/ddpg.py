@@ -25,7 +25,7 @@ from arise.flat import flat_adam, polyak_update, target_copy
 from arise.nets import (
     DeterministicActor,
     LateActionCritic,
-    is_plain,
+    by_hand_supported,
     load_state_dicts,
     no_weight_grads,
     state_dicts,
@@ -56,9 +56,11 @@ class DDPG:
         self.critic_target = target_copy(self.critic)
         self.actor_optimizer = flat_adam(self.actor, config.actor_learning_rate)
         self.critic_optimizer = flat_adam(self.critic, config.critic_learning_rate, config.critic_weight_decay)
+        # Dropout runs on autograd; everything else by hand (manual_norm.py).
+        self._by_hand = by_hand_supported(self.actor) and by_hand_supported(self.critic)
         # Batch norm and dropout act differently in train and eval mode; plain MLPs need no switching.
-        self._plain = is_plain(self.actor) and is_plain(self.critic)
-        self._mode_matters = not self._plain
+        self._mode_matters = any(isinstance(m, torch.nn.BatchNorm1d | torch.nn.Dropout)
+                                 for net in (self.actor, self.critic) for m in net.modules())
 
         self.rng = np.random.default_rng(seed)
         self.noise = make_noise(config.noise_type, act_dim, sigma=config.sigma, theta=config.theta,
@@ -94,13 +96,13 @@ class DDPG:
     def update(self, batch: Batch) -> dict[str, float]:
         obs, actions, rewards, next_obs, terminated = (self._tensor(x) for x in batch[:5])
         n = rewards.shape[0]
-        if self._mode_matters:
+        if self._mode_matters and not self._by_hand:  # the passes by hand are told their mode
             self.actor.train()
             self.critic.train()
 
         target = self.td_target(rewards, next_obs, terminated)
         weights = None if batch.weights is None else self._tensor(batch.weights)
-        step = self._steps_by_hand if self._plain else self._steps_by_autograd
+        step = self._steps_by_hand if self._by_hand else self._steps_by_autograd
         critic_loss, actor_loss, q = step(obs, actions, target, weights)
         self.td_errors = (q - target).abs().numpy(force=True)  # for prioritised replay
         assert q.shape == target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
@@ -127,7 +129,8 @@ class DDPG:
     @torch.no_grad()
     def _steps_by_hand(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor,
                        weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The same two steps with the chain rule written out (plain networks: ~1.4x faster here)."""
+        """The same two steps with the chain rule written out (manual_norm.py), batch norm in train
+        mode as autograd's path has it: the critic's statistics move in both steps, as there."""
         n = obs.shape[0]
         q, trace = self.critic.forward_traced(obs, actions)
         error = q - target if weights is None else (q - target) * weights
@@ -146,7 +149,12 @@ class DDPG:
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
         """y = r + gamma * (1 - terminated) * Q'(s', mu'(s')): a fall ends the return, a time
         limit (truncation) does not, so truncated transitions still bootstrap."""
-        next_q = self.critic_target(next_obs, range_normalize(self.actor_target(next_obs), self.action_range))
+        if self._by_hand:  # the target networks in eval mode (batch norm on running statistics)
+            next_action, _ = self.actor_target.forward_traced(next_obs, training=False)
+            next_q, _ = self.critic_target.forward_traced(next_obs, range_normalize(next_action, self.action_range),
+                                                          training=False)
+        else:
+            next_q = self.critic_target(next_obs, range_normalize(self.actor_target(next_obs), self.action_range))
         return rewards + self.config.gamma * (1.0 - terminated) * next_q
 
     def state_dict(self) -> dict[str, Any]:

@@ -1,0 +1,58 @@
+"""Hand-derived passes through hidden blocks Linear -> ReLU -> [BatchNorm1d], the report's DDPG networks.
+
+The same contract as manual.relu_stack_*: the linear layers run in their weights' dtype (float32, or
+the bfloat16 copy in `precision: bf16`, activations then staying bfloat16 from block to block). Batch
+norm runs mixed there: bfloat16 activations with float32 scale, shift and running statistics (aten's
+CPU kernel accumulates in float32). The kernels are the ones nn.BatchNorm1d calls, so in float32 the
+result is autograd's (tests/test_nets.py checks it with and without batch norm).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+# (weight, bias, batch norm or None) of one hidden block
+NormBlock = tuple[torch.Tensor, torch.Tensor, nn.BatchNorm1d | None]
+# what backward needs of one block: its input, its ReLU output, batch norm's batch mean and 1/std
+BlockTrace = tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]
+
+
+def norm_stack_forward(blocks: list[NormBlock], x: torch.Tensor,
+                       training: bool) -> tuple[torch.Tensor, list[BlockTrace]]:
+    """The stack's output and its trace. Training mode normalises with the batch's statistics and
+    moves the running ones (as nn.BatchNorm1d.train() does); eval mode uses the running ones."""
+    x = x.to(blocks[0][0].dtype)
+    trace: list[BlockTrace] = []
+    for weight, bias, norm in blocks:
+        hidden = torch.addmm(bias, x, weight.t()).relu_()
+        if norm is None:
+            trace.append((x, hidden, None, None))
+            x = hidden
+            continue
+        out, mean, inverse_std = torch.ops.aten.native_batch_norm(
+            hidden, norm.weight, norm.bias, norm.running_mean, norm.running_var, training, norm.momentum, norm.eps)
+        if training:
+            norm.num_batches_tracked.add_(1)
+        trace.append((x, hidden, mean, inverse_std))
+        x = out
+    return x, trace
+
+
+def norm_stack_backward(blocks: list[NormBlock], trace: list[BlockTrace], grad: torch.Tensor,
+                        weight_grads: list[torch.Tensor]) -> None:
+    """Back through a training-mode stack from dLoss/d(output): appends each block's gradients, last
+    block first, each block as (batch-norm shift, scale,) linear bias, weight. No input gradient: the
+    stacks this serves start at the observation."""
+    grad = grad.to(blocks[0][0].dtype)
+    for depth in range(len(blocks) - 1, -1, -1):
+        (weight, _, norm), (inputs, hidden, mean, inverse_std) = blocks[depth], trace[depth]
+        if norm is not None:
+            grad, grad_scale, grad_shift = torch.ops.aten.native_batch_norm_backward(
+                grad, hidden, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True, norm.eps,
+                [True, True, True])
+            weight_grads += [grad_shift, grad_scale]
+        grad = torch.ops.aten.threshold_backward(grad, hidden, 0)  # ReLU'
+        weight_grads += [grad.sum(0, dtype=torch.float32), grad.t() @ inputs]
+        if depth:
+            grad = grad @ weight

@@ -91,6 +91,16 @@ def test_resume_without_the_memory_refills_it_before_updating(tmp_path) -> None:
     assert "train/critic_loss" in resumed.history[2]
 
 
+def test_a_refill_bigger_than_the_memory_stops_at_its_capacity(tmp_path, capsys) -> None:
+    values = {**BASE, "save_buffer": False, "buffer_size": 300, "resume_refill": 10_000}
+    train(validate({**values, "epochs": 3}), tmp_path, "r")
+    capsys.readouterr()
+    resumed = resume(tmp_path / "r", ["epochs=7"])
+    assert "resuming without the replay memory: 300 transitions" in capsys.readouterr().out
+    assert "train/critic_loss" not in resumed.history[1]  # 200 of 300
+    assert "train/critic_loss" in resumed.history[2]  # full: it would never reach 10,000
+
+
 def test_a_corrupt_memory_file_costs_the_memory_not_the_run(tmp_path, capsys) -> None:
     train(validate({**BASE, "epochs": 2}), tmp_path, "r")
     (tmp_path / "r" / "checkpoints" / "memory.pt").write_bytes(b"not a checkpoint")

@@ -80,3 +80,22 @@ def test_plot_aggregates_a_sweep(tmp_path, capsys) -> None:
     assert "not found" in capsys.readouterr().err
     assert main(["plot", str(tmp_path)]) == EXIT_USER_ERROR
     assert "neither a sweep directory" in capsys.readouterr().err
+
+
+def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys) -> None:
+    from arise.config import load
+    from arise.train import train
+
+    def run(name: str, *overrides: str) -> str:
+        train(load("ddpg/pendulum", [f"{k}={json.dumps(v)}" for k, v in TINY.items()] + list(overrides)), tmp_path, name)
+        return str(tmp_path / name)
+
+    # a resumable setting (epochs, checkpoint_interval) may differ; the band covers what all runs have
+    seeds = [run("s0", "seed=0"), run("s1", "seed=1"), run("s2", "seed=2", "epochs=3", "checkpoint_interval=1")]
+    groups = load_groups([tmp_path / "s0", tmp_path / "s1", tmp_path / "s2"], seeds_of="DDPG, Pendulum")
+    assert list(groups) == ["DDPG, Pendulum"] and groups["DDPG, Pendulum"].returns.shape == (3, 2)
+    assert main(["plot", *seeds, "--seeds-of", "DDPG, Pendulum", "--out", str(tmp_path / "band.png")]) == 0
+    assert "| DDPG, Pendulum | 3 |" in (tmp_path / "band.md").read_text()
+    other = run("tau", "seed=0", "tau=0.5")
+    assert main(["plot", seeds[0], other, "--seeds-of", "x"]) == EXIT_USER_ERROR
+    assert "differ in tau: only runs that differ in their seed can be pooled" in capsys.readouterr().err

@@ -44,9 +44,14 @@ class Group:
     loss_steps: np.ndarray
 
 
-def load_groups(paths: list[Path]) -> dict[str, Group]:
+def load_groups(paths: list[Path], seeds_of: str | None = None) -> dict[str, Group]:
     """Run directories grouped by their sweep group (or alone); a sweep directory expands to its runs.
-    With several sweeps their groups are told apart by the sweep directory's name."""
+    With several sweeps their groups are told apart by the sweep directory's name. `seeds_of` pools
+    run directories trained apart (long runs) as the seeds of one configuration with that label."""
+    if seeds_of is not None:
+        check_same_configuration(paths)
+        runs = [(seeds_of, path) for path in paths]
+        return groups_of(runs)
     runs: list[tuple[str, Path]] = []
     several = sum((path / "sweep.json").is_file() for path in paths) > 1
     for path in paths:
@@ -61,6 +66,32 @@ def load_groups(paths: list[Path]) -> dict[str, Group]:
         else:
             raise AriseError(f"'{path}' is neither a sweep directory (sweep.json, written when a sweep "
                              "finishes) nor a run directory (metrics.csv)")
+    return groups_of(runs)
+
+
+def check_same_configuration(paths: list[Path]) -> None:
+    """Runs pooled as seeds must differ only in their seed and in what a resume may change (epochs,
+    intervals, threads, precision...): else their band would mix configurations."""
+    from arise.train import RESUMABLE_CHANGES
+
+    configs = {}
+    for path in paths:
+        if not (path / "config.json").is_file() or not (path / "metrics.csv").is_file():
+            raise AriseError(f"'{path}' is not a run directory (config.json and metrics.csv): --seeds-of pools "
+                             "run directories")
+        configs[path] = json.loads((path / "config.json").read_text())
+    first, *others = paths
+    ignored = RESUMABLE_CHANGES | {"seed"}
+    for other in others:
+        keys = sorted(k for k in configs[first].keys() | configs[other].keys()
+                      if k not in ignored and configs[first].get(k) != configs[other].get(k))
+        if keys:
+            raise AriseError(f"'{first}' and '{other}' differ in {', '.join(keys)}: only runs that differ in their "
+                             "seed can be pooled as seeds; plot them without --seeds-of")
+
+
+def groups_of(runs: list[tuple[str, Path]]) -> dict[str, Group]:
+    """The runs' evaluations per label, each group cut to the evaluations all its runs have."""
     by_label: dict[str, list[dict[str, list[float]]]] = {}
     for label, run in runs:
         by_label.setdefault(label, []).append(read_csv(run / "metrics.csv"))

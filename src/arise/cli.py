@@ -128,7 +128,7 @@ def _plot(args: argparse.Namespace) -> None:
     from arise.aggregate import figure, load_groups, table
 
     paths = [Path(p) for p in args.paths]
-    groups = load_groups(paths)
+    groups = load_groups(paths, args.seeds_of)
     title = args.title or paths[0].name
     out = Path(args.out) if args.out else paths[0] / f"{title}.png"
     figure(groups, out, title)
@@ -264,6 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     plt_.add_argument("paths", nargs="+", help="sweep or run directories")
     plt_.add_argument("--out", help="PNG path (default: FIRST_PATH/TITLE.png); the table goes beside it as .md")
     plt_.add_argument("--title", help="figure title (default: the first path's name)")
+    plt_.add_argument("--seeds-of", metavar="LABEL", help="pool the run directories as seeds of one configuration "
+                      "called LABEL (runs trained apart; they must differ only in seed and resumable settings)")
     plt_.set_defaults(func=_plot)
 
     status = sub.add_parser("status", help="where a run stands: progress, speed, evaluations, checkpoint",

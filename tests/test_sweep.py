@@ -87,7 +87,8 @@ def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys
     from arise.train import train
 
     def run(name: str, *overrides: str) -> str:
-        train(load("ddpg/pendulum", [f"{k}={json.dumps(v)}" for k, v in TINY.items()] + list(overrides)), tmp_path, name)
+        settings = [f"{k}={json.dumps(v)}" for k, v in TINY.items()] + list(overrides)
+        train(load("ddpg/pendulum", settings), tmp_path, name)
         return str(tmp_path / name)
 
     # a resumable setting (epochs, checkpoint_interval) may differ; the band covers what all runs have

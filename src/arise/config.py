@@ -152,8 +152,8 @@ class RunConfig(BaseModel):
             raise ValueError("train is false but load_weights is false: there is nothing to "
                              "evaluate; set load_weights and weights_path")
         if self.precision == "bf16" and self.algorithm == "ddpg":
-            raise ValueError("precision bf16 is implemented for td3 and sac (DDPG's small nets gain little); "
-                             "use precision fp32 with ddpg")
+            raise ValueError("precision bf16 is implemented for td3 and sac (measured on DDPG's batch-64 nets: "
+                             "no gain, docs/results.md); use precision fp32 with ddpg")
         return self
 
     @property

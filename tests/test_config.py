@@ -48,6 +48,7 @@ def test_unknown_key_names_the_closest_valid_one() -> None:
     ({"noise_type": "pink"}, "noise_type: Input should be 'ou' or 'gaussian'"),
     ({"precision": "bf16"}, "precision bf16 is implemented for td3 and sac"),  # the default algorithm is ddpg
     ({"precision": "fp16"}, "precision: Input should be 'fp32' or 'bf16'"),
+    ({"batch_size": 1}, "batch norm needs batch_size >= 2"),  # ddpg's default nets have batch norm
 ])
 def test_bad_values_fail_with_one_line(values: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message) as error:

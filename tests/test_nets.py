@@ -69,12 +69,15 @@ def test_only_dropout_networks_need_autograd() -> None:
     assert not dropout_agent._by_hand
 
 
-@pytest.mark.parametrize(("action_range", "batch_norm"), [(None, False), (2.0, False), (2.0, True)])
-def test_hand_update_equals_autograd_update(action_range: float | None, batch_norm: bool) -> None:
+@pytest.mark.parametrize(("action_range", "actor_norm", "critic_norm", "actor_layers"),
+                         [(None, False, False, [16, 12]), (2.0, False, False, [16, 12]), (2.0, True, True, [16, 12]),
+                          (2.0, True, False, [16]), (None, False, True, [16, 12, 8])])
+def test_hand_update_equals_autograd_update(action_range: float | None, actor_norm: bool, critic_norm: bool,
+                                            actor_layers: list[int]) -> None:
     """With batch norm (the report's Table 1 networks) the running statistics and batch counts move
     as on autograd's path too: twice per update in the critic, once in the actor, soft-updated after."""
-    values = {"actor_layers": [16, 12], "critic_layers": [16, 12], "actor_batch_norm": batch_norm,
-              "critic_batch_norm": batch_norm, "critic_weight_decay": 0.01, "action_range": action_range}
+    values = {"actor_layers": actor_layers, "critic_layers": [16, 12], "actor_batch_norm": actor_norm,
+              "critic_batch_norm": critic_norm, "critic_weight_decay": 0.01, "action_range": action_range}
     by_hand, by_autograd = (DDPG(validate(values), OBS, ACT, seed=0) for _ in range(2))
     by_autograd._by_hand = False
     assert by_hand._by_hand
@@ -86,8 +89,10 @@ def test_hand_update_equals_autograd_update(action_range: float | None, batch_no
                                    rtol=1e-4, atol=1e-6)
         for ours, theirs in zip(getattr(by_hand, net).buffers(), getattr(by_autograd, net).buffers(), strict=True):
             torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-6)
-    if batch_norm:
+    if critic_norm:
         assert int(by_hand.critic.state_path[2].num_batches_tracked) == 10  # two forwards per update
+    if actor_norm:
+        assert int(by_hand.actor.body[2].num_batches_tracked) == 5
     obs = np.zeros(OBS, np.float32)
     np.testing.assert_allclose(by_hand.act(obs, False), by_autograd.act(obs, False), rtol=1e-4, atol=1e-6)
 

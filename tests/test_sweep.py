@@ -97,6 +97,14 @@ def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys
     assert list(groups) == ["DDPG, Pendulum"] and groups["DDPG, Pendulum"].returns.shape == (3, 2)
     assert main(["plot", *seeds, "--seeds-of", "DDPG, Pendulum", "--out", str(tmp_path / "band.png")]) == 0
     assert "| DDPG, Pendulum | 3 |" in (tmp_path / "band.md").read_text()
-    other = run("tau", "seed=0", "tau=0.5")
+    # evaluated at other steps (a resume may change eval_interval): only the shared steps are pooled
+    run("s3", "seed=3", "epochs=4", "eval_interval=2")
+    pooled = load_groups([tmp_path / "s2", tmp_path / "s3"], seeds_of="x")["x"]
+    assert pooled.steps.tolist() == [100] and pooled.returns.shape == (2, 1)
+    assert main(["plot", seeds[0], seeds[0], "--seeds-of", "x"]) == EXIT_USER_ERROR
+    assert "named twice" in capsys.readouterr().err
+    assert main(["plot", seeds[0], run("again", "seed=0"), "--seeds-of", "x"]) == EXIT_USER_ERROR
+    assert "same seed" in capsys.readouterr().err
+    other = run("tau", "seed=5", "tau=0.5")
     assert main(["plot", seeds[0], other, "--seeds-of", "x"]) == EXIT_USER_ERROR
     assert "differ in tau: only runs that differ in their seed can be pooled" in capsys.readouterr().err

@@ -80,6 +80,11 @@ def check_same_configuration(paths: list[Path]) -> None:
             raise AriseError(f"'{path}' is not a run directory (config.json and metrics.csv): --seeds-of pools "
                              "run directories")
         configs[path] = json.loads((path / "config.json").read_text())
+    if len({path.resolve() for path in paths}) < len(paths):
+        raise AriseError("a run directory is named twice: each seed counts once; name each run once")
+    seeds = [configs[path].get("seed") for path in paths]
+    if len(set(seeds)) < len(seeds):
+        raise AriseError(f"runs with the same seed cannot be pooled as seeds (seeds {seeds}); drop the repeats")
     first, *others = paths
     ignored = RESUMABLE_CHANGES | {"seed"}
     for other in others:
@@ -91,18 +96,17 @@ def check_same_configuration(paths: list[Path]) -> None:
 
 
 def groups_of(runs: list[tuple[str, Path]]) -> dict[str, Group]:
-    """The runs' evaluations per label, each group cut to the evaluations all its runs have."""
+    """The runs' evaluations per label, each group cut to the steps at which all its runs evaluated."""
     by_label: dict[str, list[dict[str, list[float]]]] = {}
     for label, run in runs:
         by_label.setdefault(label, []).append(read_csv(run / "metrics.csv"))
     groups = {}
     for label, tables in by_label.items():
-        evaluations = [[(s, r) for s, r in zip(t["step"], t["eval/mean_return"], strict=True) if r == r]
+        evaluations = [{s: r for s, r in zip(t["step"], t["eval/mean_return"], strict=True) if r == r}
                        for t in tables]
-        length = min(len(e) for e in evaluations)
+        shared = sorted(set.intersection(*(set(e) for e in evaluations)))  # runs may evaluate at other steps
         loss_length = min(len(t["step"]) for t in tables)
-        groups[label] = Group(label, np.array([s for s, _ in evaluations[0][:length]]),
-                              np.array([[r for _, r in e[:length]] for e in evaluations]),
+        groups[label] = Group(label, np.array(shared), np.array([[e[s] for s in shared] for e in evaluations]),
                               np.array([t["train/critic_loss"][:loss_length] for t in tables]),
                               np.array(tables[0]["step"][:loss_length]))
     return groups

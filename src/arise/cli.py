@@ -129,7 +129,7 @@ def _plot(args: argparse.Namespace) -> None:
 
     paths = [Path(p) for p in args.paths]
     groups = load_groups(paths, args.seeds_of)
-    title = args.title or paths[0].name
+    title = args.title or args.seeds_of or paths[0].name
     out = Path(args.out) if args.out else paths[0] / f"{title}.png"
     figure(groups, out, title)
     markdown = table(groups)

@@ -142,6 +142,9 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> RunConfig:
+        if self.algorithm == "ddpg" and self.batch_size < 2 and (self.actor_batch_norm or self.critic_batch_norm):
+            raise ValueError("batch norm needs batch_size >= 2 (one transition has no batch statistics); "
+                             "raise batch_size or set actor_batch_norm and critic_batch_norm false")
         if self.batch_size > self.buffer_size:
             raise ValueError(f"batch_size ({self.batch_size}) is bigger than buffer_size "
                              f"({self.buffer_size}); lower batch_size or raise buffer_size")

@@ -1,10 +1,10 @@
 """Hand-derived passes through hidden blocks Linear -> ReLU -> [BatchNorm1d], the report's DDPG networks.
 
 The same contract as manual.relu_stack_*: the linear layers run in their weights' dtype (float32, or
-the bfloat16 copy in `precision: bf16`, activations then staying bfloat16 from block to block). Batch
-norm runs mixed there: bfloat16 activations with float32 scale, shift and running statistics (aten's
-CPU kernel accumulates in float32). The kernels are the ones nn.BatchNorm1d calls, so in float32 the
-result is autograd's (tests/test_nets.py checks it with and without batch norm).
+the bfloat16 copy in `precision: bf16` — TD3's actor, which has no batch norm; DDPG stays float32).
+The batch-norm kernels are the ones nn.BatchNorm1d calls, so the result is autograd's
+(tests/test_nets.py checks it with and without batch norm). Train mode needs a batch of at least 2
+(config.py refuses batch_size 1 with batch norm: the kernel would write NaN into running_var).
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """The algorithms' networks: MLP blocks, the DDPG paper's init, actors and critics.
 
 Hidden blocks are Linear -> ReLU -> [BatchNorm] -> [Dropout], the order the report gives (§3.2.3).
-Parameters live in one flat tensor per network (flat.py); `layers()` hands manual.py views of it.
+Parameters live in one flat tensor per network (flat.py); `blocks()` / `layers()` hand the hand-derived
+passes (manual_norm.py, manual.py) views of it.
 """
 
 from __future__ import annotations
@@ -81,13 +82,13 @@ def linear_layers(module: nn.Module) -> list[nn.Linear]:
 def norm_blocks(module: nn.Module, stack: nn.Sequential, source: torch.Tensor) -> list[NormBlock]:
     """The hidden blocks of `stack` (part of flattened `module`): (weight, bias) views of `source`
     with the batch norm that follows each, or None."""
-    linears = linear_layers(stack)
-    norms: list[nn.BatchNorm1d | None] = [None] * len(linears)
-    for m in stack:
+    linears, norms = [], []
+    for m in stack:  # hidden_block order: Linear, ReLU, [BatchNorm1d]
         if isinstance(m, nn.Linear):
-            index = linears.index(m)
+            linears.append(m)
+            norms.append(None)
         elif isinstance(m, nn.BatchNorm1d):
-            norms[index] = m
+            norms[-1] = m
     return [(weight, bias, norm) for (weight, bias), norm in zip(module_layers(module, linears, source), norms,
                                                                  strict=True)]
 
@@ -142,6 +143,7 @@ class LateActionCritic(nn.Module):
         if len(hidden) < 2:
             raise ValueError("the DDPG critic needs at least two hidden layers (action enters the last)")
         self.state_path = mlp(obs_dim, hidden[:-1], batch_norm, dropout)
+        self.act_dim = act_dim
         self.joint = nn.Sequential(*hidden_block(hidden[-2] + act_dim, hidden[-1], False, dropout))
         self.out = nn.Linear(hidden[-1], 1)
         fan_in_init(self.state_path, generator)
@@ -176,7 +178,7 @@ class LateActionCritic(nn.Module):
         step, eq. 4)."""
         state_path, joint, head = self.blocks()
         state_trace, joint_activations = trace
-        features = state_trace[-1][1].shape[-1]  # the state path's width; the action's columns follow
+        features = self.joint[0].in_features - self.act_dim  # the state path's width; the action's columns follow
         grads: list[torch.Tensor] = []
         grad = head_backward(head, joint_activations[-1], grad_q.unsqueeze(-1), grads if weight_grads else None)
         if not weight_grads:  # through the joint layer's action columns only

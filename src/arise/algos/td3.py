@@ -69,7 +69,7 @@ class TD3:
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
                   low_precision: bool = False) -> torch.Tensor:
         c = self.config
-        next_action, _ = self.actor_target.forward_traced(next_obs, low_precision)  # eq. 15
+        next_action, _ = self.actor_target.forward_traced(next_obs, low_precision, training=False)  # eq. 15
         smoothing = (torch.randn_like(next_action) * c.target_noise).clamp(-c.target_noise_clip, c.target_noise_clip)
         next_action = (next_action + smoothing).clamp(-1.0, 1.0)
         next_q, _ = twin_forward(*self.critic_target.layers(low_precision), torch.cat([next_obs, next_action], dim=1))

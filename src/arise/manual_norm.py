@@ -12,6 +12,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from arise.manual import relu_stack_backward, relu_stack_forward
+
 # (weight, bias, batch norm or None) of one hidden block
 NormBlock = tuple[torch.Tensor, torch.Tensor, nn.BatchNorm1d | None]
 # what backward needs of one block: its input, its ReLU output, batch norm's batch mean and 1/std
@@ -25,7 +27,7 @@ def norm_stack_forward(blocks: list[NormBlock], x: torch.Tensor,
     x = x.to(blocks[0][0].dtype)
     trace: list[BlockTrace] = []
     for weight, bias, norm in blocks:
-        hidden = torch.addmm(bias, x, weight.t()).relu_()
+        hidden = relu_stack_forward([(weight, bias)], x)[-1]
         if norm is None:
             trace.append((x, hidden, None, None))
             x = hidden
@@ -46,13 +48,12 @@ def norm_stack_backward(blocks: list[NormBlock], trace: list[BlockTrace], grad: 
     stacks this serves start at the observation."""
     grad = grad.to(blocks[0][0].dtype)
     for depth in range(len(blocks) - 1, -1, -1):
-        (weight, _, norm), (inputs, hidden, mean, inverse_std) = blocks[depth], trace[depth]
+        (weight, bias, norm), (inputs, hidden, mean, inverse_std) = blocks[depth], trace[depth]
         if norm is not None:
             grad, grad_scale, grad_shift = torch.ops.aten.native_batch_norm_backward(
                 grad, hidden, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True, norm.eps,
                 [True, True, True])
             weight_grads += [grad_shift, grad_scale]
-        grad = torch.ops.aten.threshold_backward(grad, hidden, 0)  # ReLU'
-        weight_grads += [grad.sum(0, dtype=torch.float32), grad.t() @ inputs]
-        if depth:
-            grad = grad @ weight
+        # the Linear -> ReLU part; the first block's input gradient is never formed
+        grad = relu_stack_backward([(weight, bias)], [inputs, hidden], grad, weight_grads,
+                                   slice(None) if depth else None)

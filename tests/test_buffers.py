@@ -68,3 +68,51 @@ def test_state_dict_round_trip_continues_identically() -> None:
     b.load_state_dict(a.state_dict())
     assert (len(b), b.position) == (len(a), a.position)
     np.testing.assert_array_equal(a.samples(16).obs, b.samples(16).obs)
+
+
+def episode_buffer(n_step: int, capacity: int = 100) -> ReplayBuffer:
+    """Rewards 1, 2, 3, ...; obs i, next_obs i + 1; a fall after reward 4 and a time limit after 7."""
+    buffer = ReplayBuffer(capacity, obs_dim=1, act_dim=1, seed=0, n_step=n_step, gamma=0.5)
+    for i in range(9):
+        buffer.remember(np.full(1, i, np.float32), np.zeros(1, np.float32), float(i + 1), np.full(1, i + 1, np.float32),
+                        terminated=i == 3, truncated=i == 6)
+    return buffer
+
+
+def test_n_step_returns_sum_discounted_rewards_up_to_an_episode_end() -> None:
+    batch = episode_buffer(n_step=3).gather(np.array([0, 1, 2, 3, 4, 5, 6, 7, 8]))
+    # slot 0: 1 + 0.5 * 2 + 0.25 * 3, bootstrapping from s_3 with 0.5^3; slot 2 reaches the fall at slot 3
+    np.testing.assert_allclose(batch.rewards, [2.75, 4.5, 5.0, 4.0, 9.75, 9.5, 7.0, 12.5, 9.0])
+    np.testing.assert_array_equal(batch.next_obs[:, 0], [3, 4, 4, 4, 7, 7, 7, 9, 9])
+    np.testing.assert_array_equal(batch.terminated, [0, 1, 1, 1, 0, 0, 0, 0, 0])  # the fall ends slots 1-3
+    np.testing.assert_array_equal(batch.truncated, [0, 0, 0, 0, 1, 1, 1, 0, 0])  # the time limit 4-6: they bootstrap
+    # slot 7 stops at the newest transition (8): two rewards, not three
+    np.testing.assert_allclose(batch.discounts, [0.125, 0.125, 0.25, 0.5, 0.125, 0.25, 0.5, 0.25, 0.5])
+    np.testing.assert_array_equal(batch.obs[:, 0], np.arange(9))
+
+
+def test_one_step_batches_leave_the_discount_to_the_algorithm() -> None:
+    batch = episode_buffer(n_step=1).gather(np.arange(9))
+    assert batch.discounts is None
+    np.testing.assert_array_equal(batch.rewards, np.arange(1, 10))
+
+
+def test_n_step_returns_stop_at_the_newest_transition_after_the_ring_wraps() -> None:
+    buffer = episode_buffer(n_step=3, capacity=5)  # holds transitions 4-8 in slots 4, 0, 1, 2, 3
+    assert buffer.position == 4
+    batch = buffer.gather(np.array([2, 3, 4]))  # transitions 7, 8 (the newest) and 4
+    np.testing.assert_allclose(batch.rewards, [8 + 0.5 * 9, 9, 5 + 0.5 * 6 + 0.25 * 7])
+    np.testing.assert_array_equal(batch.next_obs[:, 0], [9, 9, 7])
+    np.testing.assert_allclose(batch.discounts, [0.25, 0.5, 0.125])
+
+
+def test_marked_episode_end_stops_n_step_returns() -> None:
+    buffer = ReplayBuffer(10, obs_dim=1, act_dim=1, seed=0, n_step=3, gamma=0.5)
+    for i in range(4):
+        buffer.remember(np.full(1, i, np.float32), np.zeros(1, np.float32), 1.0, np.full(1, i + 1, np.float32), False)
+        if i == 1:  # e.g. the report's reset at an epoch's end
+            buffer.mark_episode_end()
+    batch = buffer.gather(np.array([0, 2]))
+    np.testing.assert_allclose(batch.rewards, [1.5, 1.5])
+    np.testing.assert_array_equal(batch.truncated, [1, 0])
+    assert batch.terminated.tolist() == [0, 0]

@@ -64,3 +64,17 @@ def test_every_algorithm_trains_with_prioritised_replay(tmp_path, algorithm: str
     priorities = trainer.memory.tree.priorities(np.arange(len(trainer.memory)))
     assert len(np.unique(priorities)) > 50  # updated from TD errors, not all at the initial maximum
     assert trainer.memory.beta == pytest.approx(0.4 + 0.6 * 100 / 200)  # set at the start of epoch 2
+
+
+def test_prioritised_batches_carry_n_step_returns() -> None:
+    buffer = PrioritizedReplayBuffer(8, obs_dim=1, act_dim=1, seed=0, alpha=1.0, epsilon=1e-6, n_step=2, gamma=0.5)
+    for i in range(8):
+        buffer.remember(np.array([i], np.float32), np.zeros(1, np.float32), float(i), np.array([i + 1], np.float32),
+                        terminated=i == 4)
+    batch = buffer.samples(8)
+    i = batch.indices
+    two_steps = (i != 4) & (i != 7)  # 4 is a fall, 7 the newest
+    np.testing.assert_allclose(batch.rewards, np.where(two_steps, i + 0.5 * (i + 1), i))
+    np.testing.assert_array_equal(batch.next_obs[:, 0], np.where(two_steps, i + 2, i + 1))
+    np.testing.assert_allclose(batch.discounts, np.where(two_steps, 0.25, 0.5))
+    assert batch.weights is not None

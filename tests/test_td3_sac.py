@@ -4,6 +4,7 @@ import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 from arise import checkpoint
+from arise.algos.ddpg import DDPG
 from arise.algos.sac import SAC
 from arise.algos.td3 import TD3
 from arise.config import load, validate
@@ -103,3 +104,49 @@ def test_solves_pendulum_within_20k_steps(tmp_path, algorithm: str, precision: s
     assert config.total_steps <= 20_000
     assert result.best_eval >= -200.0, [round(e.mean) for _, e in result.evaluations]
     assert result.evaluations[-1][1].mean >= -250.0
+
+
+@pytest.mark.parametrize("algorithm", ["ddpg", "td3", "sac"])
+def test_n_step_discounts_replace_gamma_in_the_target(algorithm: str) -> None:
+    config = validate({"algorithm": algorithm, **SMALL, "actor_batch_norm": False, "critic_batch_norm": False})
+    agent = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[algorithm](config, OBS, ACT, seed=0)
+    b = random_batch(8, 0, terminated=[1, 0, 0, 0, 0, 0, 0, 0])
+    rewards, next_obs, terminated = (torch.from_numpy(x) for x in (b.rewards, b.next_obs, b.terminated))
+    discounts = torch.tensor([0.5, 0.9, 0.81, 0.729, 0.9, 0.81, 0.0, 1.0])
+
+    def target(*extra) -> torch.Tensor:
+        torch.manual_seed(0)  # the same target-policy noise for each call
+        return agent.td_target(rewards, next_obs, terminated, *extra)
+
+    extra = () if algorithm == "ddpg" else (False,)
+    one_step, n_step = target(), target(*extra, discounts)
+    torch.testing.assert_close(target(*extra, torch.full((8,), 0.9)), one_step)
+    torch.testing.assert_close(n_step - rewards, (one_step - rewards) * discounts / 0.9)
+    assert n_step[0] == rewards[0] and n_step[6] == rewards[6]  # a fall, and a zero discount
+
+
+@pytest.mark.parametrize("algorithm", ["ddpg", "td3", "sac"])
+def test_updates_read_the_discounts_of_n_step_batches(algorithm: str) -> None:
+    config = validate({"algorithm": algorithm, **SMALL, "actor_batch_norm": False, "critic_batch_norm": False})
+
+    def critic_after(batch) -> torch.Tensor:
+        agent = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[algorithm](config, OBS, ACT, seed=0)
+        torch.manual_seed(0)
+        agent.update(batch)
+        return agent.critic.flat_parameters
+
+    batch = random_batch(16, 3)
+    one_step = critic_after(batch)
+    torch.testing.assert_close(critic_after(batch._replace(discounts=np.full(16, 0.9, np.float32))), one_step,
+                               rtol=0, atol=0)
+    assert not torch.equal(critic_after(batch._replace(discounts=np.zeros(16, np.float32))), one_step)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+def test_n_step_returns_solve_pendulum_within_8k_steps(tmp_path, algorithm: str) -> None:
+    config = load(f"{algorithm}/pendulum", ["plot=none", "seed=0", "n_step=3", "epochs=40"])
+    result = train(config, tmp_path, algorithm)
+    solved_at = next((step for step, e in result.evaluations if e.mean >= -200.0), None)
+    assert solved_at is not None and solved_at <= 8_000, [round(e.mean) for _, e in result.evaluations]
+    assert result.evaluations[-1][1].mean >= -200.0

@@ -52,3 +52,14 @@ def test_reward_multiply_scales_stored_not_logged_rewards(tmp_path) -> None:
     trainer.run()
     logged = read_csv(tmp_path / "m" / "episodes.csv")["return"][0]
     assert trainer.memory.rewards[:100].sum() == pytest.approx(0.1 * logged, rel=1e-4)
+
+
+@pytest.mark.parametrize(("reset", "ends"), [(True, [99, 199, 299]), (False, [199])])
+def test_memory_knows_where_episodes_end_for_n_step_returns(tmp_path, reset: bool, ends: list[int]) -> None:
+    # the report's reset ends an episode at each epoch (100 steps) with no time limit of its own to say so
+    trainer = Trainer(validate({**TINY, "reset": reset, "n_step": 3}), tmp_path / "n")
+    trainer.run()
+    memory = trainer.memory
+    assert np.flatnonzero(memory.truncated[:300] + memory.terminated[:300]).tolist() == ends
+    batch = memory.gather(np.array([98, 99]))
+    assert batch.discounts.tolist() == pytest.approx([0.99 ** 2, 0.99] if reset else [0.99 ** 3, 0.99 ** 3])

@@ -1,8 +1,13 @@
 """Replay memory: a preallocated numpy ring buffer with its own seeded Generator.
 
 `terminated` (a fall: no bootstrap) and `truncated` (a time limit: bootstrap) are kept apart, so a
-time-limit end still bootstraps. The report's optional range normalisation maps a value x with
-range r to (x + r/2) / r, i.e. [-r/2, r/2] onto [0, 1].
+time-limit end still bootstraps. The report's optional range normalisation maps a value x with range r
+to (x + r/2) / r, i.e. [-r/2, r/2] onto [0, 1].
+
+With n_step > 1 a sampled transition becomes an n-step one (Sutton & Barto §7.1; Rainbow, D4PG):
+r_t + g r_t+1 + ... + g^(k-1) r_t+k-1, s_t+k to bootstrap from and g^k as its discount, with k = n
+unless the episode ends first or the memory's newest transition is reached (then k < n). No off-policy
+correction, as in those methods: the memory's older actions make the target a little biased.
 """
 
 from __future__ import annotations
@@ -29,11 +34,13 @@ class Batch(NamedTuple):
     truncated: np.ndarray    # [B] float32, 1.0 where it ended by a time limit
     weights: np.ndarray | None = None  # [B] importance-sampling weights (prioritised replay only)
     indices: np.ndarray | None = None  # [B] memory slots, to update their priorities
+    discounts: np.ndarray | None = None  # [B] gamma^k of k-step returns (n_step > 1); None: gamma
 
 
 class ReplayBuffer:
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int) -> None:
-        self.capacity = capacity
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int, n_step: int = 1,
+                 gamma: float = 0.99) -> None:
+        self.capacity, self.n_step, self.gamma = capacity, n_step, gamma
         self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.actions = np.zeros((capacity, act_dim), dtype=np.float32)
         self.rewards = np.zeros(capacity, dtype=np.float32)
@@ -65,9 +72,37 @@ class ReplayBuffer:
         """Uniformly random transitions (with replacement), breaking temporal correlation."""
         if batch_size > self.size:
             raise ValueError(f"cannot sample {batch_size} transitions from a memory of {self.size}")
-        idx = self.rng.integers(0, self.size, size=batch_size)
-        return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx],
-                     self.terminated[idx], self.truncated[idx])
+        return self.gather(self.rng.integers(0, self.size, size=batch_size))
+
+    def gather(self, idx: np.ndarray) -> Batch:
+        """The transitions in slots idx: one-step, or n-step ones where n_step > 1."""
+        if self.n_step == 1:
+            return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx],
+                         self.terminated[idx], self.truncated[idx])
+        newest = (self.position - 1) % self.capacity
+        last, rewards, steps = idx.copy(), self.rewards[idx].astype(np.float64), np.ones(len(idx))
+        going_on = self._continues(idx, newest)
+        for k in range(1, self.n_step):
+            if not going_on.any():
+                break
+            following = (last[going_on] + 1) % self.capacity
+            last[going_on] = following
+            rewards[going_on] += self.gamma ** k * self.rewards[following]
+            steps[going_on] += 1
+            going_on[going_on] = self._continues(following, newest)
+        return Batch(self.obs[idx], self.actions[idx], rewards.astype(np.float32), self.next_obs[last],
+                     self.terminated[last], self.truncated[last],
+                     discounts=(self.gamma ** steps).astype(np.float32))
+
+    def _continues(self, slots: np.ndarray, newest: int) -> np.ndarray:
+        """Whether the transition after each slot is the next step of the same episode."""
+        return (self.terminated[slots] == 0) & (self.truncated[slots] == 0) & (slots != newest)
+
+    def mark_episode_end(self) -> None:
+        """The newest transition ends its episode though no time limit or fall said so (an epoch's
+        reset, an abandoned episode): n-step returns must not run on into the next one."""
+        if self.size:
+            self.truncated[(self.position - 1) % self.capacity] = 1.0
 
     ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
 
@@ -135,8 +170,9 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     """Proportional prioritised replay (Schaul et al. 2016): P(i) = p_i^alpha / sum_k p_k^alpha,
     importance weights w_i = (N P(i))^-beta / max_j w_j, new transitions at the highest priority."""
 
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int, alpha: float, epsilon: float) -> None:
-        super().__init__(capacity, obs_dim, act_dim, seed)
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int, alpha: float, epsilon: float,
+                 n_step: int = 1, gamma: float = 0.99) -> None:
+        super().__init__(capacity, obs_dim, act_dim, seed, n_step, gamma)
         self.alpha, self.epsilon = alpha, epsilon
         self.tree = SumTree(capacity)
         self.max_priority = 1.0
@@ -157,8 +193,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         idx = np.minimum(self.tree.find(np.minimum(edges, np.nextafter(self.tree.total, 0))), self.size - 1)
         probabilities = self.tree.priorities(idx) / self.tree.total
         weights = (self.size * probabilities) ** -self.beta
-        return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.terminated[idx],
-                     self.truncated[idx], (weights / weights.max()).astype(np.float32), idx)
+        return self.gather(idx)._replace(weights=(weights / weights.max()).astype(np.float32), indices=idx)
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
         priorities = (np.abs(td_errors) + self.epsilon) ** self.alpha

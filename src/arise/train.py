@@ -123,10 +123,11 @@ class Trainer:
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
         self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
         self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
+        returns = {"n_step": config.n_step, "gamma": config.gamma}
         self.memory = (PrioritizedReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, config.seed + 2,
-                                               config.per_alpha, config.per_epsilon)
+                                               config.per_alpha, config.per_epsilon, **returns)
                        if config.prioritized_replay else
-                       ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, seed=config.seed + 2))
+                       ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, seed=config.seed + 2, **returns))
         self.env.action_space.seed(config.seed + 3)
         self.run_dir = run_dir
         self.result = TrainResult(run_dir)
@@ -277,6 +278,7 @@ class Trainer:
                 if (field := self.guard.check(next_obs, reward)) is not None:
                     nonfinite += 1
                     self._on_nonfinite(field, epoch)
+                    self.memory.mark_episode_end()
                     self._begin_episode()  # the transition is dropped, the episode abandoned
                     continue
                 if self.observe is not None:
@@ -302,6 +304,7 @@ class Trainer:
                     self.obs = next_obs
             if c.reset and self.episode_length > 0:  # the report's episodes end with the epoch
                 finished.append(self._end_episode(terminated=False))
+                self.memory.mark_episode_end()
                 self._begin_episode()
 
             elapsed = time.perf_counter() - epoch_start

@@ -100,7 +100,8 @@ class DDPG:
             self.actor.train()
             self.critic.train()
 
-        target = self.td_target(rewards, next_obs, terminated)
+        discounts = None if batch.discounts is None else self._tensor(batch.discounts)
+        target = self.td_target(rewards, next_obs, terminated, discounts)
         weights = None if batch.weights is None else self._tensor(batch.weights)
         step = self._steps_by_hand if self._by_hand else self._steps_by_autograd
         critic_loss, actor_loss, q = step(obs, actions, target, weights)
@@ -146,16 +147,18 @@ class DDPG:
         return weighted_mse(q, target, weights), -q_policy.mean(), q
 
     @torch.no_grad()
-    def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
+    def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
+                  discounts: torch.Tensor | None = None) -> torch.Tensor:
         """y = r + gamma * (1 - terminated) * Q'(s', mu'(s')): a fall ends the return, a time
-        limit (truncation) does not, so truncated transitions still bootstrap."""
+        limit (truncation) does not, so truncated transitions still bootstrap. `discounts` replaces
+        gamma per transition for n-step returns (buffers.py)."""
         if self._by_hand:  # the target networks in eval mode (batch norm on running statistics)
             next_action, _ = self.actor_target.forward_traced(next_obs, training=False)
             next_q, _ = self.critic_target.forward_traced(next_obs, range_normalize(next_action, self.action_range),
                                                           training=False)
         else:
             next_q = self.critic_target(next_obs, range_normalize(self.actor_target(next_obs), self.action_range))
-        return rewards + self.config.gamma * (1.0 - terminated) * next_q
+        return rewards + (self.config.gamma if discounts is None else discounts) * (1.0 - terminated) * next_q
 
     def state_dict(self) -> dict[str, Any]:
         return {**state_dicts(self, PARTS), "noise": self.noise.state_dict(), "rng": self.rng.bit_generator.state,

@@ -65,10 +65,11 @@ class SAC:
 
     @torch.no_grad()
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
-                  low_precision: bool = False) -> torch.Tensor:
+                  low_precision: bool = False, discounts: torch.Tensor | None = None) -> torch.Tensor:
         next_action, next_log_prob, _ = self.actor.sample_traced(next_obs, low_precision)  # eq. 3
         next_q, _ = twin_forward(*self.critic_target.layers(low_precision), torch.cat([next_obs, next_action], dim=1))
-        return rewards + self.config.gamma * (1.0 - terminated) * (next_q.amin(0) - self.alpha * next_log_prob)
+        soft_value = next_q.amin(0) - self.alpha * next_log_prob
+        return rewards + (self.config.gamma if discounts is None else discounts) * (1.0 - terminated) * soft_value
 
     @torch.no_grad()
     def update(self, batch: Batch) -> dict[str, float]:
@@ -78,7 +79,8 @@ class SAC:
         low, n = self.config.precision == "bf16", rewards.shape[0]
         alpha = self.alpha
 
-        target = self.td_target(rewards, next_obs, terminated, low)
+        discounts = None if batch.discounts is None else torch.from_numpy(batch.discounts).to(self.device)
+        target = self.td_target(rewards, next_obs, terminated, low, discounts)
 
         weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)  # eq. 5
         q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,

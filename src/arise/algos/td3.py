@@ -67,13 +67,13 @@ class TD3:
 
     @torch.no_grad()
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
-                  low_precision: bool = False) -> torch.Tensor:
+                  low_precision: bool = False, discounts: torch.Tensor | None = None) -> torch.Tensor:
         c = self.config
         next_action, _ = self.actor_target.forward_traced(next_obs, low_precision, training=False)  # eq. 15
         smoothing = (torch.randn_like(next_action) * c.target_noise).clamp(-c.target_noise_clip, c.target_noise_clip)
         next_action = (next_action + smoothing).clamp(-1.0, 1.0)
         next_q, _ = twin_forward(*self.critic_target.layers(low_precision), torch.cat([next_obs, next_action], dim=1))
-        return rewards + c.gamma * (1.0 - terminated) * next_q.amin(0)  # eq. 10
+        return rewards + (c.gamma if discounts is None else discounts) * (1.0 - terminated) * next_q.amin(0)  # eq. 10
 
     @torch.no_grad()
     def update(self, batch: Batch) -> dict[str, float]:
@@ -83,7 +83,8 @@ class TD3:
         obs, actions, rewards, next_obs, terminated = (torch.from_numpy(x).to(self.device) for x in batch[:5])
         low, n = c.precision == "bf16", rewards.shape[0]
 
-        target = self.td_target(rewards, next_obs, terminated, low)
+        discounts = None if batch.discounts is None else torch.from_numpy(batch.discounts).to(self.device)
+        target = self.td_target(rewards, next_obs, terminated, low, discounts)
         weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)
         q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,
                                                       weights, low)

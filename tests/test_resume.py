@@ -12,9 +12,9 @@ BASE = {"env": "pendulum", "steps": 100, "warm_up": 150, "random_warm_up": True,
         "eval_episodes": 1, "checkpoint_interval": 2, "plot": "none", "seed": 11, "save_buffer": True}
 
 
-@pytest.mark.parametrize("batch_norm", [False, True])  # the hand-derived and the autograd update
-def test_resumed_run_equals_uninterrupted_run(tmp_path, batch_norm: bool) -> None:
-    values = {**BASE, "actor_batch_norm": batch_norm, "critic_batch_norm": batch_norm}
+@pytest.mark.parametrize(("batch_norm", "n_step"), [(False, 1), (True, 1), (False, 3)])  # by hand, autograd
+def test_resumed_run_equals_uninterrupted_run(tmp_path, batch_norm: bool, n_step: int) -> None:
+    values = {**BASE, "actor_batch_norm": batch_norm, "critic_batch_norm": batch_norm, "n_step": n_step}
     whole = train(validate({**values, "epochs": 6}), tmp_path, "whole")
     train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
     resumed = resume(tmp_path / "split", ["epochs=6"])
@@ -117,3 +117,18 @@ def test_turning_save_buffer_off_removes_the_memory_file(tmp_path) -> None:
     assert memory.is_file()
     resume(tmp_path / "r", ["epochs=4", "save_buffer=false"])
     assert not memory.exists()  # it would never be used again: latest.pt no longer names it
+
+
+def test_a_resume_inside_an_episode_ends_it_in_the_memory(tmp_path) -> None:
+    import numpy as np
+
+    from arise import checkpoint
+    from arise.train import Trainer
+
+    values = {**BASE, "reset": False, "n_step": 3, "epochs": 1}  # Pendulum's episodes: 200 steps
+    train(validate(values), tmp_path, "r")
+    trainer = Trainer(validate({**values, "epochs": 2}), tmp_path / "r")
+    trainer.run(checkpoint.load(tmp_path / "r" / "checkpoints" / "latest.pt"))
+    memory = trainer.memory
+    assert memory.truncated[99] == 1 and memory.terminated[99] == 0  # the checkpoint's episode starts again
+    assert memory.gather(np.array([98])).discounts.tolist() == pytest.approx([0.99 ** 2])

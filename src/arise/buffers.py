@@ -31,7 +31,7 @@ class Batch(NamedTuple):
     rewards: np.ndarray      # [B] float32
     next_obs: np.ndarray     # [B, obs_dim] float32
     terminated: np.ndarray   # [B] float32, 1.0 where the episode ended by a fall
-    truncated: np.ndarray    # [B] float32, 1.0 where it ended by a time limit
+    truncated: np.ndarray    # [B] float32, 1.0 where it ended by a time limit (or mark_episode_end)
     weights: np.ndarray | None = None  # [B] importance-sampling weights (prioritised replay only)
     indices: np.ndarray | None = None  # [B] memory slots, to update their priorities
     discounts: np.ndarray | None = None  # [B] gamma^k of k-step returns (n_step > 1); None: gamma
@@ -100,9 +100,11 @@ class ReplayBuffer:
 
     def mark_episode_end(self) -> None:
         """The newest transition ends its episode though no time limit or fall said so (an epoch's
-        reset, an abandoned episode): n-step returns must not run on into the next one."""
-        if self.size:
-            self.truncated[(self.position - 1) % self.capacity] = 1.0
+        reset, an abandoned episode, a resume that starts its episode again): n-step returns must
+        not run on into the next one. The mark is the truncated flag (nothing else reads it)."""
+        newest = (self.position - 1) % self.capacity
+        if self.size and not (self.terminated[newest] or self.truncated[newest]):
+            self.truncated[newest] = 1.0
 
     ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
 

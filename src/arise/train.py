@@ -253,7 +253,8 @@ class Trainer:
 
     def _train(self, start_epoch: int, resumed: bool) -> None:
         c = self.config
-        if resumed:  # replay the reset that began the checkpoint's fresh episode
+        if resumed:  # replay the reset that began the checkpoint's episode
+            self.memory.mark_episode_end()  # with reset: false the memory may end inside that episode
             rng_state, seed = self.episode_start
             self.env.unwrapped.np_random.bit_generator.state = rng_state
             self._begin_episode(seed=seed)
@@ -277,8 +278,8 @@ class Trainer:
                 self.step += 1
                 if (field := self.guard.check(next_obs, reward)) is not None:
                     nonfinite += 1
+                    self.memory.mark_episode_end()  # before _on_nonfinite: it may save the memory
                     self._on_nonfinite(field, epoch)
-                    self.memory.mark_episode_end()
                     self._begin_episode()  # the transition is dropped, the episode abandoned
                     continue
                 if self.observe is not None:
@@ -335,7 +336,8 @@ class Trainer:
         progress.close()
 
     def _begin_episode(self, seed: int | None = None) -> None:
-        # Remembered so that a resumed run can replay this very reset (checkpoints fall between episodes).
+        # Remembered so that a resumed run can replay this very reset (with reset: true checkpoints fall
+        # between episodes; with reset: false the resumed run plays the checkpoint's episode again).
         self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed)
         self.obs, _ = self.env.reset(seed=seed)
         if self.observe is not None:

@@ -135,7 +135,8 @@ def figure(groups: dict[str, Group], out: Path, title: str) -> Path:
     for label, g in groups.items():
         mean = g.returns.mean(0)
         bands = np.array([bootstrap_ci(g.returns[:, i]) for i in range(g.returns.shape[1])])
-        line = curves.plot(g.steps, mean, label=f"{label} (n={len(g.returns)})")[0]
+        seeds = f"{len(g.returns)} seed" + ("s" if len(g.returns) > 1 else "")
+        line = curves.plot(g.steps, mean, label=f"{label} ({seeds})")[0]
         curves.fill_between(g.steps, bands[:, 0], bands[:, 1], color=line.get_color(), alpha=0.2)
         with warnings.catch_warnings():  # warm-up epochs have no loss in any run
             warnings.simplefilter("ignore", RuntimeWarning)

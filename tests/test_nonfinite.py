@@ -59,3 +59,14 @@ def test_a_persistent_fault_stops_the_run_and_keeps_its_data(tmp_path, capsys) -
                  "--set", "max_nonfinite=0", "--set", "epochs=1", "--set", "plot=none"])
     assert code == EXIT_USER_ERROR
     assert "returned non-finite" in capsys.readouterr().err
+
+
+def test_an_abandoned_episode_ends_in_the_memory(tmp_path) -> None:
+    # n-step returns must stop where a transition's successor in memory is not its next step
+    trainer = Trainer(validate({**TINY, "max_nonfinite": 100, "n_step": 3}), tmp_path / "run")
+    trainer.run()
+    memory, stored = trainer.memory, len(trainer.memory)
+    boundaries = ~np.all(memory.next_obs[:stored - 1] == memory.obs[1:stored], axis=1)
+    flagged = (memory.terminated[:stored - 1] + memory.truncated[:stored - 1]) > 0
+    assert boundaries.sum() == 7 + 1  # seven abandoned episodes, the reset after step 100 (200 was a drop)
+    np.testing.assert_array_equal(flagged, boundaries)

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
+import torch
 
-from arise.buffers import ReplayBuffer, range_normalize
+from arise.buffers import ReplayBuffer, as_tensors, range_normalize
 
 
 def fill(buffer: ReplayBuffer, count: int) -> None:
@@ -116,3 +117,13 @@ def test_marked_episode_end_stops_n_step_returns() -> None:
     np.testing.assert_allclose(batch.rewards, [1.5, 1.5])
     np.testing.assert_array_equal(batch.truncated, [1, 0])
     assert batch.terminated.tolist() == [0, 0]
+
+
+def test_update_tensors_share_the_batch_memory_and_keep_missing_arrays_none() -> None:
+    n_step_batch = episode_buffer(n_step=3).gather(np.arange(9))
+    tensors = as_tensors(n_step_batch, torch.device("cpu"))
+    assert tensors.weights is None
+    np.testing.assert_array_equal(tensors.discounts.numpy(), n_step_batch.discounts)
+    tensors.rewards[0] = -1.0  # no copy on the CPU: the update reads the memory's batch itself
+    assert n_step_batch.rewards[0] == -1.0
+    assert as_tensors(episode_buffer(n_step=1).gather(np.arange(9)), torch.device("cpu")).discounts is None

@@ -37,6 +37,25 @@ class Batch(NamedTuple):
     discounts: np.ndarray | None = None  # [B] gamma^k of k-step returns (n_step > 1); None: gamma
 
 
+class TensorBatch(NamedTuple):
+    """A Batch's arrays as tensors for an update; the optional ones stay None."""
+    obs: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    next_obs: torch.Tensor
+    terminated: torch.Tensor
+    weights: torch.Tensor | None
+    discounts: torch.Tensor | None
+
+
+def as_tensors(batch: Batch, device: torch.device) -> TensorBatch:
+    """The arrays an update reads, on `device` (on the CPU they share the arrays' memory: no copy)."""
+    def tensor(array: np.ndarray | None) -> torch.Tensor | None:
+        return None if array is None else torch.from_numpy(array).to(device)
+
+    return TensorBatch(*(tensor(x) for x in batch[:5]), tensor(batch.weights), tensor(batch.discounts))
+
+
 class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int, n_step: int = 1,
                  gamma: float = 0.99) -> None:

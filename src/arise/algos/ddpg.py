@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from arise.buffers import Batch, range_normalize
+from arise.buffers import Batch, as_tensors, range_normalize
 from arise.config import RunConfig
 from arise.flat import flat_adam, polyak_update, target_copy
 from arise.nets import (
@@ -94,15 +94,13 @@ class DDPG:
         self.noise.reset()
 
     def update(self, batch: Batch) -> dict[str, float]:
-        obs, actions, rewards, next_obs, terminated = (self._tensor(x) for x in batch[:5])
+        obs, actions, rewards, next_obs, terminated, weights, discounts = as_tensors(batch, self.device)
         n = rewards.shape[0]
         if self._mode_matters and not self._by_hand:  # the passes by hand are told their mode
             self.actor.train()
             self.critic.train()
 
-        discounts = None if batch.discounts is None else self._tensor(batch.discounts)
         target = self.td_target(rewards, next_obs, terminated, discounts)
-        weights = None if batch.weights is None else self._tensor(batch.weights)
         step = self._steps_by_hand if self._by_hand else self._steps_by_autograd
         critic_loss, actor_loss, q = step(obs, actions, target, weights)
         self.td_errors = (q - target).abs().numpy(force=True)  # for prioritised replay
@@ -112,10 +110,6 @@ class DDPG:
         polyak_update(self.actor, self.actor_target, self.config.tau)
         critic_value, actor_value, q_mean = torch.stack([critic_loss, actor_loss, q.mean()]).tolist()
         return {"critic_loss": critic_value, "actor_loss": actor_value, "q_mean": q_mean}
-
-    def _tensor(self, array: np.ndarray) -> torch.Tensor:
-        tensor = torch.from_numpy(array)
-        return tensor if self.device.type == "cpu" else tensor.to(self.device)
 
     def _steps_by_autograd(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor,
                            weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

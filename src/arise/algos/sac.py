@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from arise.algos.twin_critics import critics_step
-from arise.buffers import Batch
+from arise.buffers import Batch, as_tensors
 from arise.config import RunConfig
 from arise.flat import FlatAdam, flat_adam, polyak_update, target_copy
 from arise.manual import twin_backward, twin_forward
@@ -75,14 +75,11 @@ class SAC:
     def update(self, batch: Batch) -> dict[str, float]:
         """One step of each loss above, the chain rule written out (manual.py; the autograd form
         of the same update is the reference in tests/test_manual.py)."""
-        obs, actions, rewards, next_obs, terminated = (torch.from_numpy(x).to(self.device) for x in batch[:5])
+        obs, actions, rewards, next_obs, terminated, weights, discounts = as_tensors(batch, self.device)
         low, n = self.config.precision == "bf16", rewards.shape[0]
         alpha = self.alpha
 
-        discounts = None if batch.discounts is None else torch.from_numpy(batch.discounts).to(self.device)
         target = self.td_target(rewards, next_obs, terminated, low, discounts)
-
-        weights = None if batch.weights is None else torch.from_numpy(batch.weights).to(self.device)  # eq. 5
         q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,
                                                       weights, low)
 

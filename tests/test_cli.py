@@ -155,3 +155,19 @@ def test_status_reports_progress_evaluations_and_checkpoint(tmp_path, capsys) ->
     assert f"checkpoint: latest.pt at {total:,} steps" in out and "replay memory beside it" in out
     assert main(["status", str(tmp_path)]) == EXIT_USER_ERROR
     assert "is not a run directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["evaluate", "runs/x", "--seed", "-1"], "--seed: must be 0 or more (got -1)"),
+    (["evaluate", "runs/x", "--episodes", "0"], "--episodes: must be at least 1 (got 0)"),
+    (["walk", "--fps", "0"], "--fps: must be at least 1 (got 0)"),
+    (["render", "p.pt", "--frame-skip", "0"], "--frame-skip: must be at least 1 (got 0)"),
+    (["random", "pendulum", "--episodes", "-1"], "--episodes: must be at least 1 (got -1)"),
+    (["sweep", "s.json", "--workers", "0"], "--workers: must be at least 1 (got 0)"),
+])
+def test_numbers_that_cannot_work_are_refused_before_anything_runs(args, message, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

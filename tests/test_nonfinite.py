@@ -3,12 +3,14 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
+from arise import checkpoint
 from arise.cli import EXIT_USER_ERROR, main
 from arise.config import validate
-from arise.errors import SimulatorError
+from arise.errors import DivergedError, SimulatorError
 from arise.log import read_csv
-from arise.train import Trainer
+from arise.train import Trainer, resume
 
 FAULTY_ID = "arise-test/FaultyPendulum-v0"
 
@@ -51,7 +53,7 @@ def test_nonfinite_transitions_are_dropped_and_counted(tmp_path) -> None:
 
 
 def test_a_persistent_fault_stops_the_run_and_keeps_its_data(tmp_path, capsys) -> None:
-    with pytest.raises(SimulatorError, match=r"non-finite .* 3 times .* raise max_nonfinite"):
+    with pytest.raises(SimulatorError, match=r"non-finite .* 3 times .* --set max_nonfinite=14"):
         Trainer(validate({**TINY, "max_nonfinite": 2}), tmp_path / "run").run()
     assert (tmp_path / "run" / "checkpoints" / "latest.pt").is_file()
     assert (tmp_path / "run" / "config.json").is_file()
@@ -59,6 +61,38 @@ def test_a_persistent_fault_stops_the_run_and_keeps_its_data(tmp_path, capsys) -
                  "--set", "max_nonfinite=0", "--set", "epochs=1", "--set", "plot=none"])
     assert code == EXIT_USER_ERROR
     assert "returned non-finite" in capsys.readouterr().err
+
+
+def test_the_stop_message_fix_resumes_the_run_with_more_tolerance(tmp_path) -> None:
+    run_dir = tmp_path / "run"
+    with pytest.raises(SimulatorError):
+        Trainer(validate({**TINY, "max_nonfinite": 2}), run_dir).run()
+    result = resume(run_dir, ["max_nonfinite=14"])  # what the message says to run
+    assert result.history[-1]["epoch"] == TINY["epochs"] - 1  # it ran to the end
+
+
+def poison_after_first_evaluation(config: dict, run_dir, network: str) -> Trainer:
+    """A trainer whose `network` turns NaN right after its first checkpoint, as a diverging update would."""
+    holder: dict[str, Trainer] = {}
+
+    def poison(step: int, evaluation) -> None:
+        with torch.no_grad():
+            for parameter in getattr(holder["trainer"].agent, network).parameters():
+                parameter.fill_(float("nan"))
+
+    holder["trainer"] = Trainer(validate({**config, "eval_interval": 1, "checkpoint_interval": 1}), run_dir, poison)
+    return holder["trainer"]
+
+
+@pytest.mark.parametrize("network", ["actor", "critic"])
+def test_a_diverged_agent_is_never_saved(tmp_path, network) -> None:
+    trainer = poison_after_first_evaluation({**TINY, "env": "Pendulum-v1"}, tmp_path / "run", network)
+    with pytest.raises(DivergedError, match=r"diverged at step .*latest.pt\) is kept; .*lower learning rates"):
+        trainer.run()
+    kept = checkpoint.load(tmp_path / "run", needs=checkpoint.TRAINING_KEYS)
+    assert kept["step"] == 100  # the checkpoint written before the weights broke
+    assert all(torch.isfinite(t).all() for t in kept["agent"]["actor"].values())
+    assert all(torch.isfinite(t).all() for t in kept["agent"]["critic"].values())
 
 
 def test_an_abandoned_episode_ends_in_the_memory(tmp_path) -> None:

@@ -28,6 +28,18 @@ def test_exported_policy_acts_exactly_as_the_checkpoint(tmp_path, algorithm, cap
     assert main(["evaluate", str(out), "--episodes", "1"]) == 0
     assert main(["export", str(out), "--out", str(tmp_path / "again.pt")]) == EXIT_USER_ERROR
     assert "already a policy file" in capsys.readouterr().err
+    assert main(["export", str(run), "--out", str(out), "--checkpoint", "latest"]) == 0  # a newer policy replaces it
+
+
+def test_export_never_overwrites_a_checkpoint(tmp_path, capsys) -> None:
+    run = train(validate(TINY), tmp_path, "run").run_dir
+    latest = run / "checkpoints" / "latest.pt"
+    before = latest.read_bytes()
+    assert main(["export", str(run), "--out", str(latest)]) == EXIT_USER_ERROR
+    assert "exists and is not a policy file" in capsys.readouterr().err
+    assert latest.read_bytes() == before
+    assert main(["export", str(run), "--out", str(run)]) == EXIT_USER_ERROR
+    assert "is a directory" in capsys.readouterr().err
 
 
 def test_walk_renders_the_shipped_humanoid(tmp_path, capsys) -> None:

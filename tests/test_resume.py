@@ -132,3 +132,32 @@ def test_a_resume_inside_an_episode_ends_it_in_the_memory(tmp_path) -> None:
     memory = trainer.memory
     assert memory.truncated[99] == 1 and memory.terminated[99] == 0  # the checkpoint's episode starts again
     assert memory.gather(np.array([98])).discounts.tolist() == pytest.approx([0.99 ** 2])
+
+
+def test_resume_refuses_to_train_no_further_and_leaves_the_run_alone(tmp_path, capsys) -> None:
+    train(validate({**BASE, "epochs": 2}), tmp_path, "r")
+    config_before = (tmp_path / "r" / "config.json").read_text()
+    for epochs in ("epochs=1", "epochs=2"):
+        assert main(["train", "--resume", str(tmp_path / "r"), "--set", epochs]) == EXIT_USER_ERROR
+        assert "has trained 2 epochs" in capsys.readouterr().err
+    assert (tmp_path / "r" / "config.json").read_text() == config_before
+
+
+def test_a_metrics_row_cut_short_by_a_kill_is_dropped_on_resume(tmp_path) -> None:
+    train(validate({**BASE, "epochs": 2}), tmp_path, "r")
+    with (tmp_path / "r" / "metrics.csv").open("a") as handle:
+        handle.write("2,300,4.5")  # the next epoch's row, half written when the process died
+    resume(tmp_path / "r", ["epochs=3"])
+    assert read_csv(tmp_path / "r" / "metrics.csv")["step"] == [100, 200, 300]
+
+
+def test_resume_names_what_is_wrong_with_the_directory_or_its_checkpoint(tmp_path, capsys) -> None:
+    assert main(["train", "--resume", str(tmp_path / "nowhere")]) == EXIT_USER_ERROR
+    assert "is not a run directory (it has no config.json)" in capsys.readouterr().err
+    train(validate({**BASE, "epochs": 1}), tmp_path, "r")
+    policy = tmp_path / "policy.pt"
+    assert main(["export", str(tmp_path / "r"), "--out", str(policy)]) == 0
+    (tmp_path / "r" / "checkpoints" / "latest.pt").write_bytes(policy.read_bytes())
+    capsys.readouterr()
+    assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
+    assert "has no epoch, step, episodes, progress, rng: it is a policy file" in capsys.readouterr().err

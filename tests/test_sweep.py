@@ -6,7 +6,7 @@ import pytest
 
 from arise.aggregate import bootstrap_ci, iqm, load_groups, table
 from arise.cli import EXIT_USER_ERROR, main
-from arise.errors import ConfigError
+from arise.errors import CheckpointError, ConfigError
 from arise.log import read_csv
 from arise.sweep import load_study, run_sweep
 
@@ -55,6 +55,18 @@ def test_sweep_runs_summarises_and_resumes_an_interrupted_sweep(tmp_path) -> Non
     assert outcomes[longer.runs[0].name] == "resumed"  # checkpoint at epoch 2 of 3: continued
     assert read_csv(sweep / longer.runs[0].name / "metrics.csv")["step"] == [50, 100, 150]
     assert set(run_sweep(longer, sweep, workers=1).values()) == {"skipped"}
+
+
+def test_a_run_with_a_corrupt_checkpoint_stops_the_sweep_and_keeps_its_data(tmp_path) -> None:
+    study = load_study(write_study(tmp_path, seeds=1))
+    sweep = tmp_path / "sweep"
+    run_sweep(study, sweep, workers=1)
+    run_dir = sweep / study.runs[0].name
+    (run_dir / "checkpoints" / "latest.pt").write_bytes(b"\x00" * 64)
+    metrics = (run_dir / "metrics.csv").read_text()
+    with pytest.raises(CheckpointError, match=r"is corrupt .* was left as it is: move it away"):
+        run_sweep(study, sweep, workers=1)
+    assert (run_dir / "metrics.csv").read_text() == metrics
 
 
 def test_iqm_and_bootstrap_match_definitions() -> None:

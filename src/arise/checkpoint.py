@@ -22,6 +22,8 @@ CHECKPOINT_DIR = "checkpoints"
 LATEST = "latest.pt"
 BEST = "best.pt"
 MEMORY = "memory.pt"  # the replay memory (save_buffer), beside latest.pt: large, never committed
+ACTING_KEYS = ("config", "obs_dim", "act_dim", "agent")  # what evaluating or rendering reads
+TRAINING_KEYS = (*ACTING_KEYS, "epoch", "step", "episodes", "progress", "rng")  # what a resume reads
 
 
 def save(payload: dict[str, Any], path: Path) -> None:
@@ -55,15 +57,29 @@ def resolve(path: str | Path, which: str = LATEST) -> Path:
     return path
 
 
-def load(path: str | Path, which: str = LATEST, mmap: bool = False) -> dict[str, Any]:
-    """The checkpoint's dict; `mmap` maps tensors from the file instead of reading them all."""
+def load(path: str | Path, which: str = LATEST, mmap: bool = False, needs: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The checkpoint's dict, which must hold the keys `needs`; `mmap` maps tensors from the file
+    instead of reading them all."""
     file = resolve(path, which)
     try:
         payload = torch.load(file, map_location="cpu", weights_only=True, mmap=mmap)
     except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError) as error:
-        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({first_line}); "
+        raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({_reason(error)}); "
                               "use another checkpoint or retrain") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT_VERSION:
         raise CheckpointError(f"checkpoint '{file}' is not an arise checkpoint of format {FORMAT_VERSION}")
+    missing = [key for key in needs if key not in payload]
+    if missing:
+        kind = ("a policy file (arise export: the actor only)" if payload.get("kind") == "policy"
+                else "incomplete")
+        raise CheckpointError(f"checkpoint '{file}' has no {', '.join(missing)}: it is {kind}; give a run "
+                              f"directory or its {CHECKPOINT_DIR}/{LATEST}")
     return payload
+
+
+def _reason(error: BaseException) -> str:
+    """The first line of torch.load's error, never its advice to load the file unsafely."""
+    text = str(error).strip()
+    if text.startswith("Weights only load failed"):
+        return "not a PyTorch file of plain tensors"
+    return text.splitlines()[0] if text else type(error).__name__

@@ -14,6 +14,22 @@ from arise.errors import AriseError
 EXIT_USER_ERROR = 2
 
 
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1 (got {value})")
+    return value
+
+
+def seed_int(text: str) -> int:
+    """argparse type: an integer >= 0 (Gymnasium refuses negative seeds)."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more (got {value})")
+    return value
+
 def _train(args: argparse.Namespace) -> None:
     from arise import config as cfg
 
@@ -162,11 +178,11 @@ def _envs(args: argparse.Namespace) -> None:
 
 
 def recording_options(parser: argparse.ArgumentParser, frame_skip: int, fps: int, size: int | None) -> None:
-    parser.add_argument("--max-steps", type=int, default=1000)
-    parser.add_argument("--frame-skip", type=int, default=frame_skip,
+    parser.add_argument("--max-steps", type=positive_int, default=1000)
+    parser.add_argument("--frame-skip", type=positive_int, default=frame_skip,
                         help=f"keep every Nth frame (default {frame_skip}; higher: smaller files)")
-    parser.add_argument("--fps", type=int, default=fps, help=f"frames per second (default {fps})")
-    parser.add_argument("--size", type=int, default=size, help="longer side of the frames in pixels, rendered "
+    parser.add_argument("--fps", type=positive_int, default=fps, help=f"frames per second (default {fps})")
+    parser.add_argument("--size", type=positive_int, default=size, help="longer side of the frames in pixels, rendered "
                         f"without shadows (default: {size or 'the simulator size'})")
 
 
@@ -191,10 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="evaluate a saved agent deterministically",
                         description="Print mean ± std return of a saved agent over N episodes.")
     ev.add_argument("run", help="run directory or checkpoint file")
-    ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--episodes", type=positive_int, default=10)
     ev.add_argument("--checkpoint", choices=["latest", "best"], default="latest",
                     help="which checkpoint of a run directory (default: latest)")
-    ev.add_argument("--seed", type=int, help="evaluation seed (default: the run's)")
+    ev.add_argument("--seed", type=seed_int, help="evaluation seed (default: the run's)")
     ev.set_defaults(func=_evaluate)
 
     for name, func, episodes, help_text, description in (
@@ -205,8 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     ):
         random_actions = sub.add_parser(name, help=help_text, description=description)
         random_actions.add_argument("env", help="short name (arise envs) or Gymnasium id")
-        random_actions.add_argument("--episodes", type=int, default=episodes, help=f"default: {episodes}")
-        random_actions.add_argument("--seed", type=int, default=0)
+        random_actions.add_argument("--episodes", type=positive_int, default=episodes, help=f"default: {episodes}")
+        random_actions.add_argument("--seed", type=seed_int, default=0)
         random_actions.add_argument("--out", help=f"output directory (default: runs/{name}-ENV)")
         random_actions.set_defaults(func=func)
 
@@ -215,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("run", help="run directory or checkpoint file")
     ren.add_argument("--out", default="walk.gif", help="output file, .gif or .mp4 (default: walk.gif)")
     ren.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
-    ren.add_argument("--seed", type=int, help="episode seed (default: the run's)")
+    ren.add_argument("--seed", type=seed_int, help="episode seed (default: the run's)")
     recording_options(ren, frame_skip=1, fps=30, size=None)
     ren.set_defaults(func=_render)
 
@@ -231,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
                           description="Record one deterministic episode of a policy shipped with arise.")
     walk.add_argument("--body", default="humanoid-mujoco", help="which shipped policy (default: humanoid-mujoco)")
     walk.add_argument("--out", default="walk.gif", help="GIF or MP4 to write (default: walk.gif)")
-    walk.add_argument("--seed", type=int, default=0)
+    walk.add_argument("--seed", type=seed_int, default=0)
     recording_options(walk, frame_skip=3, fps=22, size=240)  # 22 fps x 3: real time on Humanoid-v5's 15 ms steps
     walk.set_defaults(func=_walk)
 
@@ -240,8 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "run directory; finished runs are skipped and unfinished ones resumed.")
     swp.add_argument("study", help="study file, e.g. configs/studies/batch-size.json")
     swp.add_argument("--out", help="sweep directory (default: runs/sweeps/NAME)")
-    swp.add_argument("--workers", type=int, help="parallel runs (default: one per core; with --ray: as many as the "
-                     "cluster has CPUs)")
+    swp.add_argument("--workers", type=positive_int,
+                     help="parallel runs (default: one per core; with --ray: as many as the cluster has CPUs)")
     swp.add_argument("--ray", metavar="ADDRESS", help="run the trials with Ray Tune on the cluster at ADDRESS "
                      "(HOST:PORT, or 'auto' for a local one); needs pip install 'arise[ray]'; the sweep directory "
                      "must be on a filesystem every node shares")
@@ -251,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Search SEARCH.json's space (base, set, space, trials, objective, pruner); "
                          "each trial is a run directory; the study lives in a database several machines may share.")
     tun.add_argument("search", help="search file, e.g. configs/search/ddpg-pendulum.json")
-    tun.add_argument("--trials", type=int, help="trials to add to the study this time (default: the file's)")
+    tun.add_argument("--trials", type=positive_int, help="trials to add to the study this time (default: the file's)")
     tun.add_argument("--storage", metavar="URL", help="Optuna storage URL shared by every machine, e.g. "
                      "postgresql://user@host/db (default: sqlite:///OUT/study.db)")
     tun.add_argument("--out", help="where trial run directories go (default: runs/tune/NAME)")

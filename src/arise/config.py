@@ -24,7 +24,7 @@ DEFAULT_PRESET = "ddpg/pendulum"
 class RunConfig(BaseModel):
     """One training run. Field names follow the report's Table 1 where it has them."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
     # --- Table 1 -------------------------------------------------------------------------------
     device: Literal["cpu", "gpu", "cuda", "auto"] = Field(
@@ -128,6 +128,18 @@ class RunConfig(BaseModel):
     max_nonfinite: int = Field(10, ge=0, description="NaN/inf observations or rewards tolerated (each "
                                "dropped, the env reset) before the run stops.")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _no_booleans_for_numbers(cls, values: Any) -> Any:
+        """pydantic would read true as 1 for an int or float key; a boolean there is a slip."""
+        if isinstance(values, dict):
+            for key, value in values.items():
+                field = cls.model_fields.get(key)
+                if isinstance(value, bool) and field is not None and field.annotation in (int, float, int | None,
+                                                                                         float | None):
+                    raise ValueError(f"{key}: expects a number, got {json.dumps(value)}")
+        return values
+
     @field_validator("actor_layers", "critic_layers")
     @classmethod
     def _positive_layers(cls, layers: list[int]) -> list[int]:
@@ -214,8 +226,14 @@ def read_json(path: str | Path) -> dict[str, Any]:
             raise ConfigError(f"config '{path}' not found: give a JSON file or a preset "
                               f"({', '.join(preset_names())})")
         text, source = preset.read_text(), f"preset {path}"
+    elif path.is_dir():
+        raise ConfigError(f"config '{path}' is a directory: give a JSON file (to continue a run, "
+                          f"arise train --resume {path})")
     else:
-        text, source = path.read_text(), str(path)
+        try:
+            text, source = path.read_text(encoding="utf-8"), str(path)
+        except UnicodeDecodeError:
+            raise ConfigError(f"config '{path}' is not a UTF-8 text file: give a JSON config") from None
     try:
         values = json.loads(text)
     except json.JSONDecodeError as error:

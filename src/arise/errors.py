@@ -19,3 +19,7 @@ class EnvError(AriseError):
 
 class SimulatorError(AriseError):
     """A simulator keeps returning NaN or infinite values."""
+
+
+class DivergedError(AriseError):
+    """The agent's weights or actions became NaN or infinite."""

@@ -12,6 +12,7 @@ from arise import checkpoint
 from arise.algos import Algorithm, make_algorithm
 from arise.bodies import EpisodeTracker
 from arise.config import RunConfig, validate
+from arise.errors import CheckpointError
 from arise.policy import POLICY_KIND
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use their own seeds, the same at every evaluation
@@ -80,12 +81,16 @@ def evaluate(agent: Algorithm, env: gym.Env, episodes: int, seed: int,
 
 def load_agent(path: str | Path, which: str = "latest.pt") -> tuple[RunConfig, Algorithm]:
     """The config and agent stored in a checkpoint (file or run directory) or a policy file, on the CPU."""
-    payload = checkpoint.load(path, which)
+    payload = checkpoint.load(path, which, needs=checkpoint.ACTING_KEYS)
     config = validate({**payload["config"], "device": "cpu", "load_weights": False, "weights_path": None,
                        "train": True}, source=f"config stored in {path}")
     agent = make_algorithm(config, payload["obs_dim"], payload["act_dim"], config.seed)
     state = payload["agent"]
     if payload.get("kind") == POLICY_KIND:  # acting parts only (policy.py): the rest stays freshly built
         state = {**agent.state_dict(), **state}
-    agent.load_state_dict(state)
+    try:
+        agent.load_state_dict(state)
+    except (KeyError, RuntimeError, ValueError, TypeError) as error:
+        raise CheckpointError(f"'{path}' does not fit the networks its own config describes "
+                              f"({str(error).splitlines()[0]}); the file is damaged: use another checkpoint") from None
     return config, agent

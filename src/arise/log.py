@@ -65,7 +65,8 @@ class TensorBoardLog:
 
 
 def truncate_csv(path: Path, column: str, last: float) -> None:
-    """Drop rows whose `column` exceeds `last` (what a run logged after its last checkpoint)."""
+    """Drop rows whose `column` exceeds `last` (what a run logged after its last checkpoint), and a
+    row cut short by a kill in the middle of writing it."""
     if not path.exists():
         return
     with path.open(newline="") as handle:
@@ -73,11 +74,18 @@ def truncate_csv(path: Path, column: str, last: float) -> None:
     if not rows:
         return
     index = rows[0].index(column)
-    kept = [rows[0]] + [r for r in rows[1:] if float(r[index]) <= last]
+    kept = [rows[0]] + [r for r in rows[1:] if len(r) == len(rows[0]) and _number(r[index]) <= last]
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as handle:
         csv.writer(handle).writerows(kept)
     tmp.replace(path)
+
+
+def _number(cell: str) -> float:
+    try:
+        return float(cell)
+    except ValueError:
+        return math.inf
 
 
 def read_csv(path: Path) -> dict[str, list[float]]:

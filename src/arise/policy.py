@@ -25,9 +25,10 @@ def acting_state(agent_state: dict[str, Any]) -> dict[str, Any]:
 
 def export(source: str | Path, out: Path, which: str = checkpoint.BEST) -> dict[str, Any]:
     """Write the acting part of a run's checkpoint (file or run directory) to `out`; returns the payload."""
-    payload = checkpoint.load(source, which)
+    payload = checkpoint.load(source, which, needs=checkpoint.ACTING_KEYS)
     if payload.get("kind") == POLICY_KIND:
         raise AriseError(f"'{source}' is already a policy file")
+    _check_replaceable(out)
     policy = {"kind": POLICY_KIND, "config": payload["config"], "obs_dim": payload["obs_dim"],
               "act_dim": payload["act_dim"], "agent": acting_state(payload["agent"]),
               "trained": {"env_steps": payload.get("step"), "epoch": payload.get("epoch"),
@@ -35,6 +36,22 @@ def export(source: str | Path, out: Path, which: str = checkpoint.BEST) -> dict[
                           "elapsed_s": payload.get("progress", {}).get("elapsed_s")}}
     checkpoint.save(policy, out)
     return policy
+
+
+def _check_replaceable(out: Path) -> None:
+    """`out` may be new or an older policy file; anything else there (a run's checkpoint above all)
+    is never overwritten."""
+    if out.is_dir():
+        raise AriseError(f"--out '{out}' is a directory: give a file path, e.g. {out / 'policy.pt'}")
+    if not out.exists():
+        return
+    try:
+        kind = checkpoint.load(out).get("kind")
+    except AriseError:
+        kind = None
+    if kind != POLICY_KIND:
+        raise AriseError(f"--out '{out}' exists and is not a policy file (a training checkpoint?): it was left "
+                         "as it is; give another --out")
 
 
 def shipped(body: str) -> Path:

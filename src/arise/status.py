@@ -66,7 +66,8 @@ def run_status(run_dir: Path) -> str:
     directory = run_dir / checkpoint.CHECKPOINT_DIR
     latest, memory = directory / checkpoint.LATEST, directory / checkpoint.MEMORY
     if latest.is_file():
-        saved = checkpoint.load(latest, mmap=True)  # old checkpoints may hold gigabytes of memory inline
+        # mmap: old checkpoints may hold gigabytes of memory inline
+        saved = checkpoint.load(latest, mmap=True, needs=("step",))
         text = f"  checkpoint: {checkpoint.LATEST} at {saved['step']:,} steps, written {_age(latest)}"
         if "memory" in saved:
             text += "; the replay memory inside it"

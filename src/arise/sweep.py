@@ -75,11 +75,15 @@ def load_study(path: str | Path) -> Study:
 
 
 def status(run_dir: Path, config: RunConfig) -> str:
-    """'done', 'partial' (has a checkpoint to resume from) or 'new'."""
-    try:
-        saved = checkpoint.load(run_dir)
-    except CheckpointError:
+    """'done', 'partial' (has a checkpoint to resume from) or 'new' (none: whatever the directory
+    holds is deleted). An unreadable checkpoint stops the sweep: that run's data is never deleted."""
+    if not (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).is_file():
         return "new"
+    try:
+        saved = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
+    except CheckpointError as error:
+        raise CheckpointError(f"{error} (sweep run '{run_dir}' was left as it is: move it away to train "
+                              "it again)") from None
     return "done" if saved["epoch"] >= config.epochs else "partial"
 
 

@@ -26,7 +26,7 @@ from arise.bodies import EpisodeTracker, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer
 from arise.config import RunConfig, dump, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
-from arise.errors import CheckpointError, ConfigError, SimulatorError
+from arise.errors import CheckpointError, ConfigError, DivergedError, SimulatorError
 from arise.evaluate import Evaluation, evaluate
 from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog, truncate_csv
 from arise.runtime import configure
@@ -36,7 +36,8 @@ from arise.runtime import configure
 EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
-                     "save_buffer", "resume_refill", "description", "precision"}  # precision: arithmetic only
+                     "save_buffer", "resume_refill", "description", "precision",  # precision: arithmetic only
+                     "max_nonfinite"}  # a tolerance: what is learnt changes only where the old one stopped the run
 
 
 @dataclass
@@ -84,6 +85,17 @@ def network_tensors(agent: Algorithm) -> dict[str, np.ndarray]:
             if name.endswith(("weight", "bias")):
                 tensors[f"{net}/{name}"] = value.detach().cpu().numpy()
     return tensors
+
+
+def nonfinite_entries(state: Any, prefix: str = "") -> list[str]:
+    """Names of the floating tensors in a (nested) state dict that hold NaN or inf."""
+    if isinstance(state, dict):
+        return [name for key, value in state.items() for name in nonfinite_entries(value, f"{prefix}{key}.")]
+    if isinstance(state, list | tuple):
+        return [name for i, value in enumerate(state) for name in nonfinite_entries(value, f"{prefix}{i}.")]
+    if isinstance(state, torch.Tensor) and state.is_floating_point() and not torch.isfinite(state).all():
+        return [prefix.rstrip(".")]
+    return []
 
 
 def seed_everything(seed: int) -> None:
@@ -164,10 +176,14 @@ class Trainer:
 
     def save_checkpoint(self, name: str, epoch: int) -> None:
         """Everything needed to continue exactly: networks, optimisers, noise, every RNG, counters,
-        and the replay memory (in memory.pt) when `save_buffer` is set."""
+        and the replay memory (in memory.pt) when `save_buffer` is set. A diverged agent is never
+        saved: the checkpoints on disk stay its last healthy ones."""
+        agent_state = self.agent.state_dict()
+        if broken := nonfinite_entries(agent_state):
+            self._diverged(f"non-finite values in {', '.join(broken[:3])}")
         payload = {
             "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
-            "agent": self.agent.state_dict(), "epoch": epoch, "step": self.step, "episodes": self.episodes,
+            "agent": agent_state, "epoch": epoch, "step": self.step, "episodes": self.episodes,
             "progress": {"best_eval": self.best_eval, "recent_returns": list(self.recent_returns),
                          "elapsed_s": self.elapsed_before + time.perf_counter() - self.started},
             "rng": {"torch": torch.get_rng_state(), "action_space": self.env.action_space.np_random.bit_generator.state,
@@ -186,7 +202,11 @@ class Trainer:
 
     def restore(self, payload: dict[str, Any]) -> int:
         """Continue from a checkpoint of this run; returns the epoch to start at."""
-        self.agent.load_state_dict(payload["agent"])
+        try:
+            self.agent.load_state_dict(payload["agent"])
+        except (KeyError, RuntimeError, ValueError, TypeError) as error:
+            raise CheckpointError(f"the checkpoint of {self.run_dir} does not fit its config's networks "
+                                  f"({str(error).splitlines()[0]}); it is not this run's checkpoint") from None
         self.step, self.episodes = payload["step"], payload["episodes"]
         progress = payload["progress"]
         self.best_eval = progress["best_eval"]
@@ -274,6 +294,8 @@ class Trainer:
                     action = self.env.action_space.sample().astype(np.float32)
                 else:
                     action = self.agent.act(self.obs, explore=True)
+                    if not np.isfinite(action).all():
+                        self._diverged("its policy returned a non-finite action")
                 next_obs, reward, terminated, truncated, info = self.env.step(action)
                 self.step += 1
                 if (field := self.guard.check(next_obs, reward)) is not None:
@@ -362,8 +384,14 @@ class Trainer:
             self.save_checkpoint(checkpoint.LATEST, epoch)
             raise SimulatorError(
                 f"{self.config.env} returned non-finite {field} values {self.guard.count} times (last at step "
-                f"{self.step}); the run stopped with its logs and checkpoint kept in {self.run_dir}; raise "
-                "max_nonfinite to tolerate more")
+                f"{self.step}); the run stopped with its logs and checkpoint kept; to tolerate more: arise train "
+                f"--resume {self.run_dir} --set max_nonfinite={2 * self.config.max_nonfinite + 10}")
+
+    def _diverged(self, what: str) -> None:
+        latest = self.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST
+        kept = f"its last checkpoint ({latest}) is kept" if latest.is_file() else "no checkpoint was written"
+        raise DivergedError(f"the agent diverged at step {self.step}: {what}; nothing of it was saved and {kept}; "
+                            "start a new run with lower learning rates or reward_multiply")
 
     def _learning_rates(self) -> dict[str, float]:
         optimizers = {"actor": getattr(self.agent, "actor_optimizer", None),
@@ -400,13 +428,20 @@ def resume(run_dir: Path, overrides: list[str] | None = None,
     Overrides may change how long it runs (epochs) or how it logs, not what it learns."""
     from arise.config import load
 
+    if not (run_dir / "config.json").is_file():
+        raise ConfigError(f"'{run_dir}' is not a run directory (it has no config.json): give a directory "
+                          "that arise train created")
     config = load(run_dir / "config.json", overrides)
-    payload = checkpoint.load(run_dir)
+    payload = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
     saved = validate(payload["config"], source=f"config stored in {run_dir}")
     changed = {k for k in set(RunConfig.model_fields) - RESUMABLE_CHANGES if getattr(config, k) != getattr(saved, k)}
     if changed:
         raise ConfigError(f"--resume cannot change {', '.join(sorted(changed))}: only "
                           f"{', '.join(sorted(RESUMABLE_CHANGES))}; start a new run instead")
+    done = int(payload["epoch"])
+    if config.epochs <= done:
+        raise ConfigError(f"{run_dir} has trained {done} epochs (its checkpoint's); give --set epochs=N with "
+                          f"N > {done} to train on")
     trainer = Trainer(config, run_dir, on_evaluation)
     return trainer.run(resume=payload)
 

@@ -171,3 +171,33 @@ def test_numbers_that_cannot_work_are_refused_before_anything_runs(args, message
     assert exit_info.value.code == EXIT_USER_ERROR
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, capsys) -> None:
+    from arise.config import validate
+    from arise.train import train
+
+    from .test_train import TINY
+
+    run = train(validate(TINY), tmp_path, "run").run_dir
+    metrics = run / "metrics.csv"
+    intact = metrics.read_text()
+    metrics.write_text(intact + "3,400,1.5")  # a row cut short by a kill: left out
+    capsys.readouterr()
+    assert main(["status", str(run)]) == 0
+    assert f"progress: {300:,} of" in capsys.readouterr().out
+    lines = intact.splitlines()
+    metrics.write_text("\n".join([lines[0], "abc" + lines[1][1:], *lines[2:]]) + "\n")
+    for command in (["status", str(run)], ["plot", str(run), "--out", str(tmp_path / "p.png")]):
+        assert main(command) == EXIT_USER_ERROR
+        err = capsys.readouterr().err
+        assert "line 2, column epoch: 'abc' is not a number" in err and "Traceback" not in err
+    metrics.write_text(lines[0] + "\n")  # no epoch logged yet
+    assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == EXIT_USER_ERROR
+    assert "has no evaluation yet" in capsys.readouterr().err
+    metrics.write_text(intact)
+    assert main(["plot", str(run), "--out", str(tmp_path / "p.txt")]) == EXIT_USER_ERROR
+    assert "give a .png, .pdf or .svg file" in capsys.readouterr().err
+    (run / "config.json").write_text("[1, 2]")
+    assert main(["status", str(run)]) == EXIT_USER_ERROR
+    assert "is not a JSON object of config keys" in capsys.readouterr().err

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from arise.errors import AriseError
-from arise.log import read_csv
+from arise.log import read_csv, read_run_config
 
 BOOTSTRAP_SAMPLES = 2000
 
@@ -56,7 +56,7 @@ def load_groups(paths: list[Path], seeds_of: str | None = None) -> dict[str, Gro
     several = sum((path / "sweep.json").is_file() for path in paths) > 1
     for path in paths:
         if (path / "sweep.json").is_file():
-            for name in json.loads((path / "sweep.json").read_text())["runs"]:
+            for name in sweep_runs(path):
                 group = name.rsplit(",seed=", 1)[0]
                 if several:
                     group = path.name if group == "base" else f"{path.name}: {group}"
@@ -69,6 +69,18 @@ def load_groups(paths: list[Path], seeds_of: str | None = None) -> dict[str, Gro
     return groups_of(runs)
 
 
+def sweep_runs(sweep_dir: Path) -> list[str]:
+    """The run names a sweep directory's sweep.json lists."""
+    try:
+        runs = json.loads((sweep_dir / "sweep.json").read_text()).get("runs")
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        runs = None
+    if not isinstance(runs, list) or not all(isinstance(name, str) for name in runs):
+        raise AriseError(f"'{sweep_dir / 'sweep.json'}' is damaged (no list of runs): run the sweep again to "
+                         "rewrite it (finished runs are skipped)")
+    return runs
+
+
 def check_same_configuration(paths: list[Path]) -> None:
     """Runs pooled as seeds must differ only in their seed and in what a resume may change (epochs,
     intervals, threads, precision...): else their band would mix configurations."""
@@ -79,7 +91,7 @@ def check_same_configuration(paths: list[Path]) -> None:
         if not (path / "config.json").is_file() or not (path / "metrics.csv").is_file():
             raise AriseError(f"'{path}' is not a run directory (config.json and metrics.csv): --seeds-of pools "
                              "run directories")
-        configs[path] = json.loads((path / "config.json").read_text())
+        configs[path] = read_run_config(path)
     if len({path.resolve() for path in paths}) < len(paths):
         raise AriseError("a run directory is named twice: each seed counts once; name each run once")
     seeds = [configs[path].get("seed") for path in paths]
@@ -102,6 +114,9 @@ def groups_of(runs: list[tuple[str, Path]]) -> dict[str, Group]:
         by_label.setdefault(label, []).append(read_csv(run / "metrics.csv"))
     groups = {}
     for label, tables in by_label.items():
+        for (_, run), columns in zip([r for r in runs if r[0] == label], tables, strict=True):
+            if not {"step", "eval/mean_return"} <= columns.keys() or all(v != v for v in columns["eval/mean_return"]):
+                raise AriseError(f"'{run}' has no evaluation yet (metrics.csv): plot runs that have evaluated")
         evaluations = [{s: r for s, r in zip(t["step"], t["eval/mean_return"], strict=True) if r == r}
                        for t in tables]
         shared = sorted(set.intersection(*(set(e) for e in evaluations)))  # runs may evaluate at other steps

@@ -83,3 +83,10 @@ def _reason(error: BaseException) -> str:
     if text.startswith("Weights only load failed"):
         return "not a PyTorch file of plain tensors"
     return text.splitlines()[0] if text else type(error).__name__
+
+
+def mismatch(error: BaseException) -> str:
+    """The telling line of a load_state_dict error (its first line only names the module)."""
+    lines = [line.strip() for line in str(error).strip().splitlines() if line.strip()]
+    telling = [line for line in lines if not line.startswith("Error(s) in loading state_dict")]
+    return (telling or lines or [type(error).__name__])[0][:160]

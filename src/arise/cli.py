@@ -147,6 +147,8 @@ def _plot(args: argparse.Namespace) -> None:
     groups = load_groups(paths, args.seeds_of)
     title = args.title or args.seeds_of or paths[0].name
     out = Path(args.out) if args.out else paths[0] / f"{title}.png"
+    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise AriseError(f"--out '{out}': give a .png, .pdf or .svg file")
     figure(groups, out, title)
     markdown = table(groups)
     out.with_suffix(".md").write_text(markdown + "\n")

@@ -92,5 +92,5 @@ def load_agent(path: str | Path, which: str = "latest.pt") -> tuple[RunConfig, A
         agent.load_state_dict(state)
     except (KeyError, RuntimeError, ValueError, TypeError) as error:
         raise CheckpointError(f"'{path}' does not fit the networks its own config describes "
-                              f"({str(error).splitlines()[0]}); the file is damaged: use another checkpoint") from None
+                              f"({checkpoint.mismatch(error)}); the file is damaged: use another checkpoint") from None
     return config, agent

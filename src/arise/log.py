@@ -6,9 +6,12 @@ Keys are namespaced as the ecosystem expects: `train/...`, `eval/...`, `rollout/
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 from typing import Any
+
+from arise.errors import AriseError
 
 EPOCH_FIELDS = [
     "epoch", "step", "time/elapsed_s", "time/sps",
@@ -89,9 +92,42 @@ def _number(cell: str) -> float:
 
 
 def read_csv(path: Path) -> dict[str, list[float]]:
-    """Columns of a metrics CSV as float lists (NaN where a cell is empty)."""
+    """Columns of a metrics CSV as float lists (NaN where a cell is empty). A last row cut short (a
+    run killed while writing it) is left out; any other damage is a one-line AriseError."""
+    if not path.is_file():
+        raise AriseError(f"'{path}' not found: give a run directory that has finished an epoch")
     with path.open(newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    if not rows:
+        rows = list(csv.reader(handle))
+    if len(rows) < 2:
         return {}
-    return {key: [float(r[key]) if r[key] not in ("", None) else math.nan for r in rows] for key in rows[0]}
+    header, body = rows[0], rows[1:]
+    if len(body[-1]) != len(header):
+        body = body[:-1]
+    columns: dict[str, list[float]] = {key: [] for key in header}
+    for number, row in enumerate(body, start=2):
+        if len(row) != len(header):
+            raise AriseError(f"'{path}' line {number} has {len(row)} cells for {len(header)} columns: the file "
+                             "is damaged; repair or remove that line")
+        for key, cell in zip(header, row, strict=True):
+            try:
+                columns[key].append(float(cell) if cell else math.nan)
+            except ValueError:
+                raise AriseError(f"'{path}' line {number}, column {key}: {cell!r} is not a number; the file is "
+                                 "damaged: repair or remove that line") from None
+    return columns if body else {}
+
+
+def read_run_config(run_dir: Path) -> dict[str, Any]:
+    """A run directory's config.json as a dict, or a one-line AriseError saying what is wrong with it."""
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise AriseError(f"'{run_dir}' is not a run directory (no config.json): give a directory that arise "
+                         "train created")
+    try:
+        values = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        values = None
+    if not isinstance(values, dict):
+        raise AriseError(f"'{path}' is not a JSON object of config keys: the run's config is damaged; restore it "
+                         "from its checkpoint's copy or from version control")
+    return values

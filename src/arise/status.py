@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
 
 from arise import checkpoint
 from arise.errors import AriseError
-from arise.log import read_csv
+from arise.log import read_csv, read_run_config
 
 RECENT_EPOCHS = 10  # steps/s is the mean over these last epochs
 
@@ -40,16 +39,18 @@ def evaluation_line(metrics: dict[str, list[float]], row: int) -> str:
 
 def run_status(run_dir: Path) -> str:
     """A few lines: progress and speed, last and best evaluation, checkpoint and memory files."""
-    config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.csv"
-    if not config_path.is_file():
-        raise AriseError(f"'{run_dir}' is not a run directory (no config.json): give a directory that "
-                         "arise train created")
-    config = json.loads(config_path.read_text())
+    metrics_path = run_dir / "metrics.csv"
+    config = read_run_config(run_dir)
+    missing = [key for key in ("algorithm", "env", "epochs", "steps") if key not in config]
+    if missing:
+        raise AriseError(f"'{run_dir / 'config.json'}' has no {', '.join(missing)}: the run's config is damaged")
     total = config["epochs"] * config["steps"]
     lines = [f"{config['algorithm']} on {config['env']} ({run_dir})"]
     metrics = read_csv(metrics_path) if metrics_path.is_file() else {}
     if not metrics:
         return "\n".join([*lines, "  no epoch finished yet"])
+    if not {"step", "time/elapsed_s", "time/sps"} <= metrics.keys():
+        raise AriseError(f"'{metrics_path}' lacks the step and time/* columns: it is not an arise metrics file")
 
     step, elapsed = metrics["step"][-1], metrics["time/elapsed_s"][-1]
     recent = [v for v in metrics["time/sps"][-RECENT_EPOCHS:] if not math.isnan(v)]

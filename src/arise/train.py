@@ -111,9 +111,9 @@ def load_agent_weights(agent: Algorithm, path: str, obs_dim: int, act_dim: int) 
     try:
         agent.load_state_dict(payload["agent"])
     except (KeyError, RuntimeError) as error:
-        first = str(error).splitlines()[0]
-        raise CheckpointError(f"checkpoint '{path}' does not fit this config's networks ({first}); "
-                              "use the config it was trained with") from None
+        kind = " (a policy file: weights_path needs a run's checkpoint)" if payload.get("kind") == "policy" else ""
+        raise CheckpointError(f"checkpoint '{path}'{kind} does not fit this config's networks "
+                              f"({checkpoint.mismatch(error)}); use the config it was trained with") from None
 
 
 class Trainer:
@@ -206,7 +206,7 @@ class Trainer:
             self.agent.load_state_dict(payload["agent"])
         except (KeyError, RuntimeError, ValueError, TypeError) as error:
             raise CheckpointError(f"the checkpoint of {self.run_dir} does not fit its config's networks "
-                                  f"({str(error).splitlines()[0]}); it is not this run's checkpoint") from None
+                                  f"({checkpoint.mismatch(error)}); it is not this run's checkpoint") from None
         self.step, self.episodes = payload["step"], payload["episodes"]
         progress = payload["progress"]
         self.best_eval = progress["best_eval"]

@@ -36,6 +36,11 @@ def test_bad_studies_fail_before_running(tmp_path) -> None:
         load_study(write_study(tmp_path, grids={}))
     with pytest.raises(ConfigError, match="non-empty list"):
         load_study(write_study(tmp_path, grid={"tau": 0.1}))
+    for seeds in (0, "abc", [-1], []):
+        with pytest.raises(ConfigError, match="seeds must be a count >= 1 or a non-empty list"):
+            load_study(write_study(tmp_path, seeds=seeds))
+    with pytest.raises(ConfigError, match="'grid' and 'set' must be JSON objects"):
+        load_study(write_study(tmp_path, grid=[{"tau": [0.1]}]))
 
 
 def test_sweep_runs_summarises_and_resumes_an_interrupted_sweep(tmp_path) -> None:

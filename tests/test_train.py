@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from arise.config import validate
+from arise.errors import ConfigError
 from arise.log import read_csv
 from arise.train import Trainer, train
 
@@ -63,3 +64,13 @@ def test_memory_knows_where_episodes_end_for_n_step_returns(tmp_path, reset: boo
     assert np.flatnonzero(memory.truncated[:300] + memory.terminated[:300]).tolist() == ends
     batch = memory.gather(np.array([98, 99]))
     assert batch.discounts.tolist() == pytest.approx([0.99 ** 2, 0.99] if reset else [0.99 ** 3, 0.99 ** 3])
+
+
+def test_run_names_stay_inside_the_runs_directory(tmp_path) -> None:
+    for name in ("../escape", str(tmp_path / "absolute")):
+        with pytest.raises(ConfigError, match="leaves the runs directory"):
+            train(validate(TINY), tmp_path / "runs", name)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ConfigError, match="is a file: give a directory"):
+        train(validate(TINY), tmp_path / "file", "run")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # nothing written

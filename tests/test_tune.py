@@ -74,6 +74,12 @@ def test_bad_searches_fail_before_any_trial(tmp_path, capsys) -> None:
         load_search(write_search(tmp_path, space={"tau": {"low": 0.5, "high": 2.0}}))
     with pytest.raises(ConfigError, match="objective must be one of"):
         load_search(write_search(tmp_path, objective="best"))
+    with pytest.raises(ConfigError, match="trials must be a whole number >= 1"):
+        load_search(write_search(tmp_path, trials="many"))
+    with pytest.raises(ConfigError, match="'space' and 'set' must be JSON objects"):
+        load_search(write_search(tmp_path, space=[{"tau": {"low": 0.1, "high": 0.2}}]))
+    with pytest.raises(ConfigError, match="both log and step"):
+        load_search(write_search(tmp_path, space={"tau": {"low": 0.01, "high": 0.1, "log": True, "step": 0.01}}))
     assert main(["tune", write_search(tmp_path), "--out", str(tmp_path / "o"), "--storage", "nosuchdb://x"]) \
         == EXIT_USER_ERROR
     assert "cannot open the study storage" in capsys.readouterr().err

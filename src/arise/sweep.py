@@ -59,8 +59,16 @@ def load_study(path: str | Path) -> Study:
     if "name" not in spec or "base" not in spec:
         raise ConfigError(f"{path}: a study needs 'name' and 'base' (a preset or config file)")
     seeds = spec.get("seeds", [0])
-    seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+    if isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1:
+        seeds = list(range(seeds))
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(v, int) and not isinstance(v, bool)
+                                                           and v >= 0 for v in seeds):
+        raise ConfigError(f"{path}: seeds must be a count >= 1 or a non-empty list of seeds >= 0 "
+                          f"(got {spec.get('seeds')!r})")
     grid: dict[str, list[Any]] = spec.get("grid", {})
+    if not isinstance(grid, dict) or not isinstance(spec.get("set", {}), dict):
+        raise ConfigError(f"{path}: 'grid' and 'set' must be JSON objects of config keys, e.g. "
+                          '"grid": {"tau": [0.01, 0.1]}')
     if any(not isinstance(v, list) or not v for v in grid.values()):
         raise ConfigError(f"{path}: every grid entry must be a non-empty list of values")
     base = {**read_json(spec["base"]), **spec.get("set", {})}

@@ -64,6 +64,10 @@ def check_device(config: RunConfig) -> str:
 def new_run_dir(config: RunConfig, runs_root: Path, name: str | None) -> Path:
     """A fresh run directory; refuses one that already holds anything."""
     name = name or f"{config.env}-{config.algorithm}-s{config.seed}-{datetime.now():%Y%m%d-%H%M%S}"
+    if Path(name).is_absolute() or ".." in Path(name).parts:
+        raise ConfigError(f"--name '{name}' leaves the runs directory: give a plain name (use --runs-dir for where)")
+    if runs_root.exists() and not runs_root.is_dir():
+        raise ConfigError(f"--runs-dir '{runs_root}' is a file: give a directory")
     run_dir = runs_root / name
     if run_dir.exists() and any(run_dir.iterdir()):
         raise ConfigError(f"run directory '{run_dir}' already exists and is not empty; choose another "

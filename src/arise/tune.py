@@ -104,6 +104,11 @@ def _dimension(name: str, spec: Any, source: str) -> Dimension:
         raise ConfigError(f"{source}: space '{name}' needs numbers low < high (got {low!r}, {high!r})")
     if spec.get("log") and low <= 0:
         raise ConfigError(f"{source}: space '{name}' is log-scaled, so low must be > 0 (got {low!r})")
+    if spec.get("log") and spec.get("step") is not None:
+        raise ConfigError(f"{source}: space '{name}' has both log and step; Optuna takes one of them")
+    step = spec.get("step")
+    if step is not None and (not isinstance(step, int | float) or isinstance(step, bool) or step <= 0):
+        raise ConfigError(f"{source}: space '{name}' step must be a number > 0 (got {step!r})")
     return Dimension(name, low, high, bool(spec.get("log", False)), spec.get("step"))
 
 
@@ -115,6 +120,14 @@ def load_search(path: str | Path) -> Search:
         raise ConfigError(f"{path}: unknown search keys {sorted(unknown)}; a search has {sorted(SEARCH_KEYS)}")
     if not {"name", "base", "space"} <= set(spec) or not spec["space"]:
         raise ConfigError(f"{path}: a search needs 'name', 'base' (a preset or config file) and a non-empty 'space'")
+    if not isinstance(spec["space"], dict) or not isinstance(spec.get("set", {}), dict):
+        raise ConfigError(f"{path}: 'space' and 'set' must be JSON objects keyed by config key, e.g. "
+                          '"space": {"tau": {"low": 0.001, "high": 0.1, "log": true}}')
+    for key in ("trials", "seed"):
+        value = spec.get(key, 1)
+        if not isinstance(value, int) or isinstance(value, bool) or value < (1 if key == "trials" else 0):
+            raise ConfigError(f"{path}: {key} must be a whole number {'>= 1' if key == 'trials' else '>= 0'} "
+                              f"(got {value!r})")
     objective = spec.get("objective", "mean")
     if objective not in OBJECTIVES:
         raise ConfigError(f"{path}: objective must be one of {', '.join(OBJECTIVES)} (got {objective!r})")

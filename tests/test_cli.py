@@ -201,3 +201,12 @@ def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, ca
     (run / "config.json").write_text("[1, 2]")
     assert main(["status", str(run)]) == EXIT_USER_ERROR
     assert "is not a JSON object of config keys" in capsys.readouterr().err
+
+
+def test_a_path_that_cannot_be_written_is_one_line_not_a_traceback(tmp_path, capsys) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    code = main(["random", "pendulum", "--episodes", "1", "--out", str(blocker / "inside")])
+    assert code == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert f"cannot use '{blocker / 'inside'}" in err and "Traceback" not in err

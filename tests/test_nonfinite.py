@@ -104,3 +104,13 @@ def test_an_abandoned_episode_ends_in_the_memory(tmp_path) -> None:
     flagged = (memory.terminated[:stored - 1] + memory.truncated[:stored - 1]) > 0
     assert boundaries.sum() == 7 + 1  # seven abandoned episodes, the reset after step 100 (200 was a drop)
     np.testing.assert_array_equal(flagged, boundaries)
+
+
+def test_evaluating_a_diverged_checkpoint_is_refused(tmp_path, capsys) -> None:
+    run_dir = Trainer(validate({**TINY, "env": "Pendulum-v1", "epochs": 1}), tmp_path / "run").run().run_dir
+    saved = checkpoint.load(run_dir)
+    next(iter(saved["agent"]["actor"].values())).fill_(float("inf"))
+    checkpoint.save({k: v for k, v in saved.items() if k != "format"}, run_dir / "checkpoints" / "latest.pt")
+    capsys.readouterr()
+    assert main(["evaluate", str(run_dir), "--episodes", "1"]) == EXIT_USER_ERROR
+    assert "holds NaN/inf in actor." in capsys.readouterr().err

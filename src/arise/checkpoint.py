@@ -90,3 +90,14 @@ def mismatch(error: BaseException) -> str:
     lines = [line.strip() for line in str(error).strip().splitlines() if line.strip()]
     telling = [line for line in lines if not line.startswith("Error(s) in loading state_dict")]
     return (telling or lines or [type(error).__name__])[0][:160]
+
+
+def nonfinite_entries(state: Any, prefix: str = "") -> list[str]:
+    """Names of the floating tensors in a (nested) state dict that hold NaN or inf."""
+    if isinstance(state, dict):
+        return [name for key, value in state.items() for name in nonfinite_entries(value, f"{prefix}{key}.")]
+    if isinstance(state, list | tuple):
+        return [name for i, value in enumerate(state) for name in nonfinite_entries(value, f"{prefix}{i}.")]
+    if isinstance(state, torch.Tensor) and state.is_floating_point() and not torch.isfinite(state).all():
+        return [prefix.rstrip(".")]
+    return []

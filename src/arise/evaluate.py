@@ -86,6 +86,9 @@ def load_agent(path: str | Path, which: str = "latest.pt") -> tuple[RunConfig, A
                        "train": True}, source=f"config stored in {path}")
     agent = make_algorithm(config, payload["obs_dim"], payload["act_dim"], config.seed)
     state = payload["agent"]
+    if broken := checkpoint.nonfinite_entries(state):
+        raise CheckpointError(f"'{path}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): use an "
+                              "earlier checkpoint")
     if payload.get("kind") == POLICY_KIND:  # acting parts only (policy.py): the rest stays freshly built
         state = {**agent.state_dict(), **state}
     try:

@@ -91,17 +91,6 @@ def network_tensors(agent: Algorithm) -> dict[str, np.ndarray]:
     return tensors
 
 
-def nonfinite_entries(state: Any, prefix: str = "") -> list[str]:
-    """Names of the floating tensors in a (nested) state dict that hold NaN or inf."""
-    if isinstance(state, dict):
-        return [name for key, value in state.items() for name in nonfinite_entries(value, f"{prefix}{key}.")]
-    if isinstance(state, list | tuple):
-        return [name for i, value in enumerate(state) for name in nonfinite_entries(value, f"{prefix}{i}.")]
-    if isinstance(state, torch.Tensor) and state.is_floating_point() and not torch.isfinite(state).all():
-        return [prefix.rstrip(".")]
-    return []
-
-
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     torch.manual_seed(seed)
@@ -183,7 +172,7 @@ class Trainer:
         and the replay memory (in memory.pt) when `save_buffer` is set. A diverged agent is never
         saved: the checkpoints on disk stay its last healthy ones."""
         agent_state = self.agent.state_dict()
-        if broken := nonfinite_entries(agent_state):
+        if broken := checkpoint.nonfinite_entries(agent_state):
             self._diverged(f"non-finite values in {', '.join(broken[:3])}")
         payload = {
             "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,

@@ -38,8 +38,11 @@ def test_export_never_overwrites_a_checkpoint(tmp_path, capsys) -> None:
     assert main(["export", str(run), "--out", str(latest)]) == EXIT_USER_ERROR
     assert "exists and is not a policy file" in capsys.readouterr().err
     assert latest.read_bytes() == before
-    assert main(["export", str(run), "--out", str(run)]) == EXIT_USER_ERROR
+    (tmp_path / "folder.pt").mkdir()
+    assert main(["export", str(run), "--out", str(tmp_path / "folder.pt")]) == EXIT_USER_ERROR
     assert "is a directory" in capsys.readouterr().err
+    assert main(["export", str(run), "--out", str(tmp_path / "policy.json")]) == EXIT_USER_ERROR
+    assert "a policy file ends in .pt" in capsys.readouterr().err
 
 
 def test_walk_renders_the_shipped_humanoid(tmp_path, capsys) -> None:

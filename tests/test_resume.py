@@ -161,3 +161,11 @@ def test_resume_names_what_is_wrong_with_the_directory_or_its_checkpoint(tmp_pat
     capsys.readouterr()
     assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
     assert "has no epoch, step, episodes, progress, rng: it is a policy file" in capsys.readouterr().err
+
+
+def test_resume_spots_a_checkpoint_of_another_run(tmp_path, capsys) -> None:
+    train(validate({**BASE, "epochs": 1}), tmp_path, "r")
+    config = tmp_path / "r" / "config.json"
+    config.write_text(config.read_text().replace('"env": "pendulum"', '"env": "inverted-pendulum"'))
+    assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
+    assert "was trained with another env or algorithm than its config.json says" in capsys.readouterr().err

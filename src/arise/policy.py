@@ -41,6 +41,8 @@ def export(source: str | Path, out: Path, which: str = checkpoint.BEST) -> dict[
 def _check_replaceable(out: Path) -> None:
     """`out` may be new or an older policy file; anything else there (a run's checkpoint above all)
     is never overwritten."""
+    if out.suffix != ".pt":
+        raise AriseError(f"--out '{out}': a policy file ends in .pt, e.g. {out.with_suffix('.pt')}")
     if out.is_dir():
         raise AriseError(f"--out '{out}' is a directory: give a file path, e.g. {out / 'policy.pt'}")
     if not out.exists():

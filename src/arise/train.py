@@ -428,6 +428,9 @@ def resume(run_dir: Path, overrides: list[str] | None = None,
     payload = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
     saved = validate(payload["config"], source=f"config stored in {run_dir}")
     changed = {k for k in set(RunConfig.model_fields) - RESUMABLE_CHANGES if getattr(config, k) != getattr(saved, k)}
+    if changed & {"algorithm", "env"} and not overrides_touch(overrides, changed):
+        raise CheckpointError(f"the checkpoint of {run_dir} was trained with another env or algorithm than its "
+                              "config.json says: it is not this run's checkpoint (or config.json was edited)")
     if changed:
         raise ConfigError(f"--resume cannot change {', '.join(sorted(changed))}: only "
                           f"{', '.join(sorted(RESUMABLE_CHANGES))}; start a new run instead")
@@ -437,6 +440,11 @@ def resume(run_dir: Path, overrides: list[str] | None = None,
                           f"N > {done} to train on")
     trainer = Trainer(config, run_dir, on_evaluation)
     return trainer.run(resume=payload)
+
+
+def overrides_touch(overrides: list[str] | None, keys: set[str]) -> bool:
+    """Whether any --set override names one of `keys`."""
+    return any(pair.partition("=")[0].strip() in keys for pair in overrides or [])
 
 
 def train(config: RunConfig, runs_root: Path = Path("runs"), name: str | None = None,

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 import torch
 from torch import nn
 
 from arise.bf16 import Bf16Copy
 from arise.manual import Layer
+
+ViewsT = TypeVar("ViewsT")
 
 
 def flat_view(module: nn.Module, source: torch.Tensor, first: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
@@ -30,6 +33,20 @@ def weight_sources(module: nn.Module, low_precision: bool) -> tuple[torch.Tensor
     float32 parameters in low precision, the float32 parameters twice otherwise."""
     flat = module.flat_parameters
     return (module.bf16_copy.get() if low_precision else flat), flat
+
+
+def cached_views(module: nn.Module, low_precision: bool,
+                 build: Callable[[torch.Tensor, torch.Tensor], ViewsT]) -> ViewsT:
+    """`build(hidden source, head source)` (a network's layer views, see weight_sources), built once
+    per source tensor and reused: Adam, the soft update, the bfloat16 refresh and load_state_dict all
+    write these tensors in place, so their views stay current. Building them anew each call cost
+    ~60-80 us a network, ~0.4 ms per SAC update. Callers must not mutate what this returns."""
+    hidden_source, head_source = weight_sources(module, low_precision)  # refreshes a stale bf16 copy
+    key = (low_precision, hidden_source.data_ptr(), head_source.data_ptr())  # the cache keeps both alive
+    cache = module.__dict__.setdefault("_view_cache", {})
+    if key not in cache:
+        cache[key] = build(hidden_source, head_source)
+    return cache[key]
 
 
 def module_layers(module: nn.Module, linears: list[nn.Linear], source: torch.Tensor) -> list[Layer]:
@@ -50,6 +67,7 @@ def flatten_parameters(module: nn.Module) -> torch.Tensor:
             offsets[id(p)], offset = offset, offset + p.numel()
     # plain attributes: state_dict still lists the named parameters
     module.flat_parameters, module.flat_params, module.flat_offsets = flat, params, offsets
+    module.__dict__["_view_cache"] = {}  # views of an earlier flat tensor (a deepcopy's) never serve this one
     module.bf16_copy = Bf16Copy(flat, params)  # filled on first use in low precision
     return flat
 

@@ -14,7 +14,7 @@ from collections.abc import Iterator, Sequence
 import torch
 from torch import nn
 
-from arise.flat import flat_view, module_layers, weight_sources
+from arise.flat import cached_views, flat_view, module_layers
 from arise.manual import Layer, head_backward, head_forward, relu_stack_backward, relu_stack_forward
 from arise.manual_norm import NormBlock, norm_stack_backward, norm_stack_forward
 
@@ -110,8 +110,8 @@ class DeterministicActor(nn.Module):
     # Flattened networks without dropout only (see by_hand_supported): forward keeping what backward
     # needs, then the chain rule by hand (manual_norm.py), hidden layers in bfloat16 when low_precision.
     def blocks(self, low_precision: bool = False) -> tuple[list[NormBlock], Layer]:
-        hidden_source, head_source = weight_sources(self, low_precision)
-        return norm_blocks(self, self.body, hidden_source), module_layers(self, [self.out], head_source)[0]
+        return cached_views(self, low_precision, lambda hidden_source, head_source: (
+            norm_blocks(self, self.body, hidden_source), module_layers(self, [self.out], head_source)[0]))
 
     def forward_traced(self, obs: torch.Tensor, low_precision: bool = False,
                        training: bool = True) -> tuple[torch.Tensor, tuple]:
@@ -159,9 +159,9 @@ class LateActionCritic(nn.Module):
     # (float32 only: bfloat16 gained nothing at the report's batch of 64, docs/results.md)
     def blocks(self) -> tuple[list[NormBlock], list[Layer], Layer]:
         """(state path, joint layer, head) as views of the flat parameters."""
-        flat = self.flat_parameters
-        return (norm_blocks(self, self.state_path, flat), module_layers(self, [self.joint[0]], flat),
-                module_layers(self, [self.out], flat)[0])
+        return cached_views(self, False, lambda flat, _: (
+            norm_blocks(self, self.state_path, flat), module_layers(self, [self.joint[0]], flat),
+            module_layers(self, [self.out], flat)[0]))
 
     def forward_traced(self, obs: torch.Tensor, action: torch.Tensor,
                        training: bool = True) -> tuple[torch.Tensor, tuple]:
@@ -221,7 +221,9 @@ class TwinQCritic(nn.Module):
 
     def layers(self, low_precision: bool = False) -> tuple[list[Layer], Layer]:
         """The fused (hidden layers, head) of manual.twin_forward, as views of the flat parameters."""
-        hidden_source, head_source = weight_sources(self, low_precision)
+        return cached_views(self, low_precision, self._fused_views)
+
+    def _fused_views(self, hidden_source: torch.Tensor, head_source: torch.Tensor) -> tuple[list[Layer], Layer]:
         first, *deeper = linear_layers(self.q1.body)
         hidden = [(flat_view(self, hidden_source, first.weight, (2 * first.out_features, first.in_features)),
                    flat_view(self, hidden_source, first.bias, (2 * first.out_features,)))]
@@ -265,7 +267,9 @@ class SquashedGaussianActor(nn.Module):
         return [*self.body.parameters(), self.mean.weight, self.log_std.weight, self.mean.bias, self.log_std.bias]
 
     def layers(self, low_precision: bool = False) -> tuple[list[Layer], Layer]:
-        hidden_source, head_source = weight_sources(self, low_precision)
+        return cached_views(self, low_precision, self._layer_views)
+
+    def _layer_views(self, hidden_source: torch.Tensor, head_source: torch.Tensor) -> tuple[list[Layer], Layer]:
         act_dim, features = self.mean.weight.shape
         return module_layers(self, linear_layers(self.body), hidden_source), \
             (flat_view(self, head_source, self.mean.weight, (2 * act_dim, features)),

@@ -68,6 +68,7 @@ def flatten_parameters(module: nn.Module) -> torch.Tensor:
     # plain attributes: state_dict still lists the named parameters
     module.flat_parameters, module.flat_params, module.flat_offsets = flat, params, offsets
     module.__dict__["_view_cache"] = {}  # views of an earlier flat tensor (a deepcopy's) never serve this one
+    module.flat_buffers = list(module.buffers())  # batch-norm statistics: written in place, listed once
     module.bf16_copy = Bf16Copy(flat, params)  # filled on first use in low precision
     return flat
 
@@ -145,7 +146,9 @@ def polyak_update(source: nn.Module, target: nn.Module, tau: float) -> None:
         target_flat.lerp_(source_flat, tau)
     else:
         torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
-    for target_buffer, source_buffer in zip(target.buffers(), source.buffers(), strict=True):
+    target_buffers = target.flat_buffers if hasattr(target, "flat_buffers") else list(target.buffers())
+    source_buffers = source.flat_buffers if hasattr(source, "flat_buffers") else list(source.buffers())
+    for target_buffer, source_buffer in zip(target_buffers, source_buffers, strict=True):
         if target_buffer.dtype.is_floating_point:
             target_buffer.lerp_(source_buffer, tau)
         else:

@@ -114,3 +114,15 @@ def test_evaluating_a_diverged_checkpoint_is_refused(tmp_path, capsys) -> None:
     capsys.readouterr()
     assert main(["evaluate", str(run_dir), "--episodes", "1"]) == EXIT_USER_ERROR
     assert "holds NaN/inf in actor." in capsys.readouterr().err
+
+
+def test_a_checkpoint_of_a_diverged_agent_is_refused_and_the_old_one_kept(tmp_path) -> None:
+    trainer = Trainer(validate({**TINY, "env": "Pendulum-v1", "epochs": 1}), tmp_path / "run")
+    trainer.run()
+    latest = tmp_path / "run" / "checkpoints" / "latest.pt"
+    before = latest.read_bytes()
+    with torch.no_grad():
+        next(trainer.agent.critic_target.parameters()).fill_(float("nan"))  # acting still works
+    with pytest.raises(DivergedError, match=r"non-finite values in critic_target\."):
+        trainer.save_checkpoint(checkpoint.LATEST, 1)
+    assert latest.read_bytes() == before

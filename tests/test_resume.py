@@ -146,7 +146,7 @@ def test_resume_refuses_to_train_no_further_and_leaves_the_run_alone(tmp_path, c
 def test_a_metrics_row_cut_short_by_a_kill_is_dropped_on_resume(tmp_path) -> None:
     train(validate({**BASE, "epochs": 2}), tmp_path, "r")
     with (tmp_path / "r" / "metrics.csv").open("a") as handle:
-        handle.write("2,300,4.5")  # the next epoch's row, half written when the process died
+        handle.write("2,3")  # the next epoch's row cut inside its step cell (300) when the process died
     resume(tmp_path / "r", ["epochs=3"])
     assert read_csv(tmp_path / "r" / "metrics.csv")["step"] == [100, 200, 300]
 

@@ -125,3 +125,25 @@ def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys
     other = run("tau", "seed=5", "tau=0.5")
     assert main(["plot", seeds[0], other, "--seeds-of", "x"]) == EXIT_USER_ERROR
     assert "differ in tau: only runs that differ in their seed can be pooled" in capsys.readouterr().err
+
+
+def test_a_diverged_run_is_recorded_and_the_sweep_finishes(tmp_path, monkeypatch) -> None:
+    import arise.train
+    from arise.errors import DivergedError
+
+    real_train = arise.train.train
+
+    def train_diverging_at_tau_01(config, runs_root, name, on_evaluation=None):
+        if config.tau == 0.1:  # as a run whose agent turned NaN would end
+            (runs_root / name).mkdir(parents=True)
+            raise DivergedError("the agent diverged at step 7: its policy returned a non-finite action")
+        return real_train(config, runs_root, name, on_evaluation)
+
+    monkeypatch.setattr(arise.train, "train", train_diverging_at_tau_01)
+    study = load_study(write_study(tmp_path, grid={"tau": [0.01, 0.1]}))
+    sweep = tmp_path / "sweep"
+    outcomes = run_sweep(study, sweep, workers=1)
+    assert outcomes == {study.runs[0].name: "trained", study.runs[1].name: "diverged"}
+    assert "diverged at step 7" in (sweep / study.runs[1].name / "DIVERGED").read_text()
+    assert (sweep / "sweep.json").is_file()  # the summary is written: the sweep finished
+    assert run_sweep(study, sweep, workers=1) == {study.runs[0].name: "skipped", study.runs[1].name: "diverged"}

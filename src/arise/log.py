@@ -6,6 +6,7 @@ Keys are namespaced as the ecosystem expects: `train/...`, `eval/...`, `rollout/
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from pathlib import Path
@@ -67,28 +68,47 @@ class TensorBoardLog:
         self.writer.close()
 
 
+def whole_rows(path: Path) -> tuple[list[str], list[list[str]]]:
+    """(header, rows) of a CSV this module wrote, without a last row cut short by a kill while it
+    was written (no line end, or too few cells); any other row of the wrong length is a one-line
+    AriseError."""
+    text = path.read_text(encoding="utf-8")
+    rows = list(csv.reader(io.StringIO(text, newline="")))
+    if not rows:
+        return [], []
+    header, body = rows[0], rows[1:]
+    if body and (not text.endswith("\n") or len(body[-1]) != len(header)):
+        body = body[:-1]
+    for number, row in enumerate(body, start=2):
+        if len(row) != len(header):
+            raise AriseError(f"'{path}' line {number} has {len(row)} cells for {len(header)} columns: the file "
+                             "is damaged; repair or remove that line")
+    return header, body
+
+
 def truncate_csv(path: Path, column: str, last: float) -> None:
     """Drop rows whose `column` exceeds `last` (what a run logged after its last checkpoint), and a
-    row cut short by a kill in the middle of writing it."""
+    last row cut short by a kill in the middle of writing it."""
     if not path.exists():
         return
-    with path.open(newline="") as handle:
-        rows = list(csv.reader(handle))
-    if not rows:
+    header, body = whole_rows(path)
+    if not header:
         return
-    index = rows[0].index(column)
-    kept = [rows[0]] + [r for r in rows[1:] if len(r) == len(rows[0]) and _number(r[index]) <= last]
+    index = header.index(column)
+    kept = [header] + [row for number, row in enumerate(body, start=2)
+                       if _number(path, number, column, row[index]) <= last]
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as handle:
         csv.writer(handle).writerows(kept)
     tmp.replace(path)
 
 
-def _number(cell: str) -> float:
+def _number(path: Path, number: int, column: str, cell: str) -> float:
     try:
-        return float(cell)
+        return float(cell) if cell else math.nan
     except ValueError:
-        return math.inf
+        raise AriseError(f"'{path}' line {number}, column {column}: {cell!r} is not a number; the file is "
+                         "damaged: repair or remove that line") from None
 
 
 def read_csv(path: Path) -> dict[str, list[float]]:
@@ -96,24 +116,9 @@ def read_csv(path: Path) -> dict[str, list[float]]:
     run killed while writing it) is left out; any other damage is a one-line AriseError."""
     if not path.is_file():
         raise AriseError(f"'{path}' not found: give a run directory that has finished an epoch")
-    with path.open(newline="") as handle:
-        rows = list(csv.reader(handle))
-    if len(rows) < 2:
-        return {}
-    header, body = rows[0], rows[1:]
-    if len(body[-1]) != len(header):
-        body = body[:-1]
-    columns: dict[str, list[float]] = {key: [] for key in header}
-    for number, row in enumerate(body, start=2):
-        if len(row) != len(header):
-            raise AriseError(f"'{path}' line {number} has {len(row)} cells for {len(header)} columns: the file "
-                             "is damaged; repair or remove that line")
-        for key, cell in zip(header, row, strict=True):
-            try:
-                columns[key].append(float(cell) if cell else math.nan)
-            except ValueError:
-                raise AriseError(f"'{path}' line {number}, column {key}: {cell!r} is not a number; the file is "
-                                 "damaged: repair or remove that line") from None
+    header, body = whole_rows(path)
+    columns = {key: [_number(path, number, key, cell) for number, cell in enumerate((r[i] for r in body), start=2)]
+               for i, key in enumerate(header)}
     return columns if body else {}
 
 

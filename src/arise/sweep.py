@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from arise import checkpoint
 from arise.config import RunConfig, read_json, validate
-from arise.errors import CheckpointError, ConfigError
+from arise.errors import CheckpointError, ConfigError, DivergedError
 
 if TYPE_CHECKING:
     from arise.train import EvaluationCallback
@@ -42,6 +42,7 @@ class Study:
     name: str
     runs: list[Run]
 
+DIVERGED = "DIVERGED"  # in a run directory: the agent diverged; the sweep counts the run as finished
 
 def _label(values: dict[str, Any]) -> str:
     def text(value: Any) -> str:
@@ -83,8 +84,11 @@ def load_study(path: str | Path) -> Study:
 
 
 def status(run_dir: Path, config: RunConfig) -> str:
-    """'done', 'partial' (has a checkpoint to resume from) or 'new' (none: whatever the directory
-    holds is deleted). An unreadable checkpoint stops the sweep: that run's data is never deleted."""
+    """'done', 'diverged' (stopped for good: a resume would diverge again, bit for bit), 'partial' (has
+    a checkpoint to resume from) or 'new' (none: whatever the directory holds is deleted). An unreadable
+    checkpoint stops the sweep: that run's data is never deleted."""
+    if (run_dir / DIVERGED).is_file():
+        return "diverged"
     if not (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).is_file():
         return "new"
     try:
@@ -101,15 +105,20 @@ def execute(run: Run, sweep_dir: str, on_evaluation: EvaluationCallback | None =
 
     run_dir = Path(sweep_dir) / run.name
     state = status(run_dir, run.config)
-    if state == "done":
-        return "skipped"
-    if state == "partial":
-        resume(run_dir, [f"epochs={run.config.epochs}"], on_evaluation)  # the study may have grown
-        return "resumed"
-    if run_dir.exists():  # started but never checkpointed: nothing worth keeping
-        for child in sorted(run_dir.rglob("*"), reverse=True):
-            child.unlink() if child.is_file() else child.rmdir()
-    train(run.config.model_copy(update={"threads": 1, "plot": "none"}), Path(sweep_dir), run.name, on_evaluation)
+    if state in ("done", "diverged"):
+        return "skipped" if state == "done" else "diverged"
+    try:
+        if state == "partial":
+            resume(run_dir, [f"epochs={run.config.epochs}"], on_evaluation)  # the study may have grown
+            return "resumed"
+        if run_dir.exists():  # started but never checkpointed: nothing worth keeping
+            for child in sorted(run_dir.rglob("*"), reverse=True):
+                child.unlink() if child.is_file() else child.rmdir()
+        train(run.config.model_copy(update={"threads": 1, "plot": "none"}), Path(sweep_dir), run.name,
+              on_evaluation)
+    except DivergedError as error:  # a result of this configuration, not a fault: the sweep goes on
+        (run_dir / DIVERGED).write_text(f"{error}\n")
+        return "diverged"
     return "trained"
 
 
@@ -140,7 +149,8 @@ def write_summary(study: Study, sweep_dir: Path) -> Path:
         writer = csv.writer(handle)
         writer.writerow(["run", "group", "seed", "steps", "final_eval", "best_eval"])
         for run in study.runs:
-            columns = read_csv(sweep_dir / run.name / "metrics.csv")
+            metrics = sweep_dir / run.name / "metrics.csv"
+            columns = read_csv(metrics) if metrics.is_file() else {}  # a run that diverged before logging
             evals = [v for v in columns.get("eval/mean_return", []) if v == v]
             writer.writerow([run.name, run.group, run.config.seed, int(columns["step"][-1]) if evals else 0,
                              f"{evals[-1]:.6g}" if evals else "", f"{max(evals):.6g}" if evals else ""])

@@ -56,7 +56,7 @@ def run_on_ray(study: Study, sweep_dir: Path, address: str, max_concurrent: int 
     them, after the rest finish."""
     ray, tune = _import_ray()
     states = {run.name: status(sweep_dir / run.name, run.config) for run in study.runs}
-    pending = {run.name: run for run in study.runs if states[run.name] != "done"}
+    pending = {run.name: run for run in study.runs if states[run.name] not in ("done", "diverged")}
     if pending:
         _check_reachable(address)
         try:
@@ -80,5 +80,6 @@ def run_on_ray(study: Study, sweep_dir: Path, address: str, max_concurrent: int 
         if failed:
             raise AriseError(f"{len(failed)} of {len(pending)} runs failed on Ray: {', '.join(failed)}; their "
                              f"errors are in {sweep_dir / TUNE_DIR}; run the sweep again to retry them")
-    outcome = {"new": "trained", "partial": "resumed", "done": "skipped"}
-    return [outcome[states[run.name]] for run in study.runs]
+    outcome = {"new": "trained", "partial": "resumed", "done": "skipped", "diverged": "diverged"}
+    diverged = {run.name for run in study.runs if status(sweep_dir / run.name, run.config) == "diverged"}
+    return ["diverged" if run.name in diverged else outcome[states[run.name]] for run in study.runs]

@@ -49,6 +49,10 @@ def test_unknown_key_names_the_closest_valid_one() -> None:
     ({"precision": "bf16"}, "precision bf16 is implemented for td3 and sac"),  # the default algorithm is ddpg
     ({"precision": "fp16"}, "precision: Input should be 'fp32' or 'bf16'"),
     ({"batch_size": 1}, "batch norm needs batch_size >= 2"),  # ddpg's default nets have batch norm
+    ({"sigma": float("inf")}, "sigma: Input should be a finite number"),
+    ({"target_entropy": float("nan")}, "target_entropy: Input should be a finite number"),
+    ({"epochs": True}, "epochs: expects numbers, got true"),
+    ({"actor_layers": [True, 64]}, "actor_layers: expects numbers, got \\[true, 64\\]"),
 ])
 def test_bad_values_fail_with_one_line(values: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message) as error:
@@ -67,6 +71,15 @@ def test_non_json_and_non_object_configs(tmp_path) -> None:
         load(listed)
     with pytest.raises(ConfigError, match=r"config 'nope.json' not found: .*ddpg/pendulum"):
         load("nope.json")
+    binary = tmp_path / "binary.json"
+    binary.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ConfigError, match="is not a UTF-8 text file"):
+        load(binary)
+    with pytest.raises(ConfigError, match=r"is a directory: give a JSON file$"):
+        load(tmp_path)
+    (tmp_path / "config.json").write_text("{}")
+    with pytest.raises(ConfigError, match="to continue that run: arise train --resume"):
+        load(tmp_path)
 
 
 def test_overrides_are_json_values_and_validated() -> None:

@@ -114,6 +114,8 @@ def test_evaluating_a_diverged_checkpoint_is_refused(tmp_path, capsys) -> None:
     capsys.readouterr()
     assert main(["evaluate", str(run_dir), "--episodes", "1"]) == EXIT_USER_ERROR
     assert "holds NaN/inf in actor." in capsys.readouterr().err
+    assert main(["export", str(run_dir), "--checkpoint", "latest", "--out", str(tmp_path / "p.pt")]) == EXIT_USER_ERROR
+    assert "holds NaN/inf in actor." in capsys.readouterr().err and not (tmp_path / "p.pt").exists()
 
 
 def test_a_checkpoint_of_a_diverged_agent_is_refused_and_the_old_one_kept(tmp_path) -> None:

@@ -309,8 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as error:  # a path that cannot be read or written: the user's to fix, not a bug
         if args.debug or error.filename is None:
             raise
-        print(f"arise: error: cannot use '{error.filename}': {error.strerror}; give a path that exists and "
-              "that you may write", file=sys.stderr)
+        print(f"arise: error: cannot use '{error.filename}': {error.strerror}; check that path (its folder must "
+              "exist, and you must be allowed to read or write it)", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("arise: interrupted; the last checkpoint and all logs are kept", file=sys.stderr)

@@ -131,13 +131,16 @@ class RunConfig(BaseModel):
     @model_validator(mode="before")
     @classmethod
     def _no_booleans_for_numbers(cls, values: Any) -> Any:
-        """pydantic would read true as 1 for an int or float key; a boolean there is a slip."""
+        """pydantic would read true as 1 for an int or float key (or list element); a boolean there
+        is a slip."""
+        numeric = (int, float, int | None, float | None, list[int], list[float])
         if isinstance(values, dict):
             for key, value in values.items():
                 field = cls.model_fields.get(key)
-                if isinstance(value, bool) and field is not None and field.annotation in (int, float, int | None,
-                                                                                         float | None):
-                    raise ValueError(f"{key}: expects a number, got {json.dumps(value)}")
+                if field is None or field.annotation not in numeric:
+                    continue
+                if isinstance(value, bool) or (isinstance(value, list) and any(isinstance(v, bool) for v in value)):
+                    raise ValueError(f"{key}: expects numbers, got {json.dumps(value)}")
         return values
 
     @field_validator("actor_layers", "critic_layers")
@@ -227,8 +230,8 @@ def read_json(path: str | Path) -> dict[str, Any]:
                               f"({', '.join(preset_names())})")
         text, source = preset.read_text(), f"preset {path}"
     elif path.is_dir():
-        raise ConfigError(f"config '{path}' is a directory: give a JSON file (to continue a run, "
-                          f"arise train --resume {path})")
+        hint = f" (to continue that run: arise train --resume {path})" if (path / "config.json").is_file() else ""
+        raise ConfigError(f"config '{path}' is a directory: give a JSON file{hint}")
     else:
         try:
             text, source = path.read_text(encoding="utf-8"), str(path)

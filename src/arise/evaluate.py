@@ -13,7 +13,7 @@ from arise.algos import Algorithm, make_algorithm
 from arise.bodies import EpisodeTracker
 from arise.config import RunConfig, validate
 from arise.errors import CheckpointError
-from arise.policy import POLICY_KIND
+from arise.policy import POLICY_KIND, acting_state
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use their own seeds, the same at every evaluation
 
@@ -86,7 +86,7 @@ def load_agent(path: str | Path, which: str = "latest.pt") -> tuple[RunConfig, A
                        "train": True}, source=f"config stored in {path}")
     agent = make_algorithm(config, payload["obs_dim"], payload["act_dim"], config.seed)
     state = payload["agent"]
-    if broken := checkpoint.nonfinite_entries(state):
+    if broken := checkpoint.nonfinite_entries(acting_state(state)):  # what acting reads must be finite
         raise CheckpointError(f"'{path}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): use an "
                               "earlier checkpoint")
     if payload.get("kind") == POLICY_KIND:  # acting parts only (policy.py): the rest stays freshly built

@@ -129,7 +129,7 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
         raise AriseError(f"'{run_dir}' is not a run directory (no config.json): give a directory that arise "
                          "train created")
     try:
-        values = json.loads(path.read_text())
+        values = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError):
         values = None
     if not isinstance(values, dict):

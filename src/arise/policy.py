@@ -29,6 +29,9 @@ def export(source: str | Path, out: Path, which: str = checkpoint.BEST) -> dict[
     if payload.get("kind") == POLICY_KIND:
         raise AriseError(f"'{source}' is already a policy file")
     _check_replaceable(out)
+    if broken := checkpoint.nonfinite_entries(acting_state(payload["agent"])):
+        raise AriseError(f"'{source}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): export an "
+                         "earlier checkpoint")
     policy = {"kind": POLICY_KIND, "config": payload["config"], "obs_dim": payload["obs_dim"],
               "act_dim": payload["act_dim"], "agent": acting_state(payload["agent"]),
               "trained": {"env_steps": payload.get("step"), "epoch": payload.get("epoch"),
@@ -41,14 +44,14 @@ def export(source: str | Path, out: Path, which: str = checkpoint.BEST) -> dict[
 def _check_replaceable(out: Path) -> None:
     """`out` may be new or an older policy file; anything else there (a run's checkpoint above all)
     is never overwritten."""
-    if out.suffix != ".pt":
+    if out.suffix.lower() != ".pt":
         raise AriseError(f"--out '{out}': a policy file ends in .pt, e.g. {out.with_suffix('.pt')}")
     if out.is_dir():
         raise AriseError(f"--out '{out}' is a directory: give a file path, e.g. {out / 'policy.pt'}")
     if not out.exists():
         return
     try:
-        kind = checkpoint.load(out).get("kind")
+        kind = checkpoint.load(out, mmap=True).get("kind")  # mmap: a memory.pt there may be gigabytes
     except AriseError:
         kind = None
     if kind != POLICY_KIND:

@@ -101,9 +101,12 @@ def load_agent_weights(agent: Algorithm, path: str, obs_dim: int, act_dim: int) 
     if (payload.get("obs_dim"), payload.get("act_dim")) != (obs_dim, act_dim):
         raise CheckpointError(f"checkpoint '{path}' is for obs/act dims {payload.get('obs_dim')}/"
                               f"{payload.get('act_dim')}, this env has {obs_dim}/{act_dim}")
+    if broken := checkpoint.nonfinite_entries(payload.get("agent")):
+        raise CheckpointError(f"checkpoint '{path}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): "
+                              "set weights_path to an earlier checkpoint")
     try:
         agent.load_state_dict(payload["agent"])
-    except (KeyError, RuntimeError) as error:
+    except (KeyError, RuntimeError, ValueError, TypeError) as error:
         kind = " (a policy file: weights_path needs a run's checkpoint)" if payload.get("kind") == "policy" else ""
         raise CheckpointError(f"checkpoint '{path}'{kind} does not fit this config's networks "
                               f"({checkpoint.mismatch(error)}); use the config it was trained with") from None

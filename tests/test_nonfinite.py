@@ -68,7 +68,8 @@ def test_the_stop_message_fix_resumes_the_run_with_more_tolerance(tmp_path) -> N
     with pytest.raises(SimulatorError):
         Trainer(validate({**TINY, "max_nonfinite": 2}), run_dir).run()
     result = resume(run_dir, ["max_nonfinite=14"])  # what the message says to run
-    assert result.history[-1]["epoch"] == TINY["epochs"] - 1  # it ran to the end
+    assert result.history[-1]["step"] == TINY["epochs"] * TINY["steps"]  # to the end, the stopped epoch finished
+    assert read_csv(run_dir / "metrics.csv")["step"] == [100, 200, 300]
 
 
 def poison_after_first_evaluation(config: dict, run_dir, network: str) -> Trainer:

@@ -285,7 +285,9 @@ class Trainer:
             losses: dict[str, float] = {}
             updates = 0
             finished: list[dict[str, float]] = []
-            for _ in range(c.steps):
+            # the first epoch of a resume is shorter where its checkpoint fell inside it (the non-finite stop)
+            epoch_steps = c.steps - (self.step - epoch * c.steps) if epoch == start_epoch else c.steps
+            for _ in range(epoch_steps):
                 if self.step < c.warm_up and c.random_warm_up:
                     action = self.env.action_space.sample().astype(np.float32)
                 else:
@@ -330,8 +332,8 @@ class Trainer:
             row: dict[str, Any] = {
                 "epoch": epoch, "step": self.step,
                 "time/elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
-                "time/sps": c.steps / elapsed if elapsed > 0 else float("nan"),
-                "rollout/epoch_reward": epoch_reward, "rollout/reward_per_action": epoch_reward / c.steps,
+                "time/sps": epoch_steps / elapsed if elapsed > 0 else float("nan"),
+                "rollout/epoch_reward": epoch_reward, "rollout/reward_per_action": epoch_reward / max(epoch_steps, 1),
                 "rollout/episodes": len(finished), "rollout/nonfinite": nonfinite,
                 "rollout/average_reward": float(np.mean(self.recent_returns)) if self.recent_returns else float("nan"),
                 "rollout/noise_scale": getattr(self.agent, "noise_scale", float("nan")),

@@ -52,6 +52,7 @@ def test_unknown_key_names_the_closest_valid_one() -> None:
     ({"sigma": float("inf")}, "sigma: Input should be a finite number"),
     ({"target_entropy": float("nan")}, "target_entropy: Input should be a finite number"),
     ({"epochs": True}, "epochs: expects numbers, got true"),
+    ({"seed": 2**64}, "seed: Input should be less than 4294967296"),
     ({"actor_layers": [True, 64]}, "actor_layers: expects numbers, got \\[true, 64\\]"),
 ])
 def test_bad_values_fail_with_one_line(values: dict, message: str) -> None:

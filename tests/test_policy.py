@@ -45,6 +45,25 @@ def test_export_never_overwrites_a_checkpoint(tmp_path, capsys) -> None:
     assert "a policy file ends in .pt" in capsys.readouterr().err
 
 
+def test_export_refuses_a_checkpoint_whose_actor_would_not_act(tmp_path, capsys) -> None:
+    from arise import checkpoint
+
+    run = train(validate(TINY), tmp_path, "run").run_dir
+    saved = checkpoint.load(run)
+    del saved["agent"]["actor"]
+    checkpoint.save({k: v for k, v in saved.items() if k != "format"}, run / "checkpoints" / "latest.pt")
+    capsys.readouterr()
+    out = tmp_path / "policy.pt"
+    assert main(["export", str(run), "--checkpoint", "latest", "--out", str(out)]) == EXIT_USER_ERROR
+    assert "does not fit the networks its own config describes" in capsys.readouterr().err
+    assert not out.exists()
+    policy = checkpoint.load(shipped("humanoid-mujoco"))  # a policy file without its actor must not act at random
+    del policy["agent"]["actor"]
+    checkpoint.save({k: v for k, v in policy.items() if k != "format"}, out)
+    assert main(["evaluate", str(out), "--episodes", "1"]) == EXIT_USER_ERROR
+    assert f"policy file '{out}' has no actor: it is damaged" in capsys.readouterr().err
+
+
 def test_walk_renders_the_shipped_humanoid(tmp_path, capsys) -> None:
     out = tmp_path / "walk.gif"
     assert main(["walk", "--out", str(out), "--max-steps", "30"]) == 0

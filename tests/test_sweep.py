@@ -41,6 +41,8 @@ def test_bad_studies_fail_before_running(tmp_path) -> None:
             load_study(write_study(tmp_path, seeds=seeds))
     with pytest.raises(ConfigError, match="'grid' and 'set' must be JSON objects"):
         load_study(write_study(tmp_path, grid=[{"tau": [0.1]}]))
+    with pytest.raises(ConfigError, match="name must be a plain directory name"):
+        load_study(write_study(tmp_path, name="../../elsewhere"))
 
 
 def test_sweep_runs_summarises_and_resumes_an_interrupted_sweep(tmp_path) -> None:

@@ -78,6 +78,8 @@ def test_bad_searches_fail_before_any_trial(tmp_path, capsys) -> None:
         load_search(write_search(tmp_path, trials="many"))
     with pytest.raises(ConfigError, match="'space' and 'set' must be JSON objects"):
         load_search(write_search(tmp_path, space=[{"tau": {"low": 0.1, "high": 0.2}}]))
+    with pytest.raises(ConfigError, match="name must be a plain directory name"):
+        load_search(write_search(tmp_path, name="../elsewhere"))
     with pytest.raises(ConfigError, match="both log and step"):
         load_search(write_search(tmp_path, space={"tau": {"low": 0.01, "high": 0.1, "log": True, "step": 0.01}}))
     assert main(["tune", write_search(tmp_path), "--out", str(tmp_path / "o"), "--storage", "nosuchdb://x"]) \

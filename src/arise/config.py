@@ -74,7 +74,7 @@ class RunConfig(BaseModel):
     # --- beyond Table 1 ------------------------------------------------------------------------
     description: str = Field("", description="Free text: where a preset's values come from.")
     env: str = Field("humanoid", description="Short name (see `arise envs`) or any Gymnasium id.")
-    seed: int = Field(0, ge=0, description="Seeds every random source of the run.")
+    seed: int = Field(0, ge=0, lt=2**32, description="Seeds every random source of the run.")
     algorithm: Literal["ddpg", "td3", "sac"] = Field("ddpg", description="Learning algorithm.")
     buffer_size: int = Field(1_000_000, ge=1, description="Replay memory capacity.")
     prioritized_replay: bool = Field(False, description="Proportional prioritised replay (Schaul et al. "
@@ -245,6 +245,13 @@ def read_json(path: str | Path) -> dict[str, Any]:
     if not isinstance(values, dict):
         raise ConfigError(f"{source} must hold a JSON object of config keys")
     return values
+
+
+def check_plain_name(name: Any, source: str) -> str:
+    """A study's or search's name becomes a directory under runs/: it must stay there."""
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name in (".", ".."):
+        raise ConfigError(f"{source}: name must be a plain directory name, e.g. \"batch-size\" (got {name!r})")
+    return name
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:

@@ -81,7 +81,12 @@ def evaluate(agent: Algorithm, env: gym.Env, episodes: int, seed: int,
 
 def load_agent(path: str | Path, which: str = "latest.pt") -> tuple[RunConfig, Algorithm]:
     """The config and agent stored in a checkpoint (file or run directory) or a policy file, on the CPU."""
-    payload = checkpoint.load(path, which, needs=checkpoint.ACTING_KEYS)
+    return agent_from_payload(checkpoint.load(path, which, needs=checkpoint.ACTING_KEYS), path)
+
+
+def agent_from_payload(payload: dict, path: str | Path) -> tuple[RunConfig, Algorithm]:
+    """The agent a loaded checkpoint or policy file describes; a one-line CheckpointError where what
+    acts is missing, the wrong shape or not finite."""
     config = validate({**payload["config"], "device": "cpu", "load_weights": False, "weights_path": None,
                        "train": True}, source=f"config stored in {path}")
     agent = make_algorithm(config, payload["obs_dim"], payload["act_dim"], config.seed)
@@ -90,6 +95,8 @@ def load_agent(path: str | Path, which: str = "latest.pt") -> tuple[RunConfig, A
         raise CheckpointError(f"'{path}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): use an "
                               "earlier checkpoint")
     if payload.get("kind") == POLICY_KIND:  # acting parts only (policy.py): the rest stays freshly built
+        if missing := sorted(set(acting_state(agent.state_dict())) - set(state)):
+            raise CheckpointError(f"policy file '{path}' has no {', '.join(missing)}: it is damaged; export it again")
         state = {**agent.state_dict(), **state}
     try:
         agent.load_state_dict(state)

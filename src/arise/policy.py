@@ -29,9 +29,9 @@ def export(source: str | Path, out: Path, which: str = checkpoint.BEST) -> dict[
     if payload.get("kind") == POLICY_KIND:
         raise AriseError(f"'{source}' is already a policy file")
     _check_replaceable(out)
-    if broken := checkpoint.nonfinite_entries(acting_state(payload["agent"])):
-        raise AriseError(f"'{source}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): export an "
-                         "earlier checkpoint")
+    from arise.evaluate import agent_from_payload  # here: evaluate reads policy files through this module
+
+    agent_from_payload(payload, source)  # what is exported must act: present, the right shapes, finite
     policy = {"kind": POLICY_KIND, "config": payload["config"], "obs_dim": payload["obs_dim"],
               "act_dim": payload["act_dim"], "agent": acting_state(payload["agent"]),
               "trained": {"env_steps": payload.get("step"), "epoch": payload.get("epoch"),

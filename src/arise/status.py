@@ -42,8 +42,9 @@ def run_status(run_dir: Path) -> str:
     metrics_path = run_dir / "metrics.csv"
     config = read_run_config(run_dir)
     missing = [key for key in ("algorithm", "env", "epochs", "steps") if key not in config]
+    missing += [key for key in ("epochs", "steps") if key in config and not isinstance(config[key], int)]
     if missing:
-        raise AriseError(f"'{run_dir / 'config.json'}' has no {', '.join(missing)}: the run's config is damaged")
+        raise AriseError(f"'{run_dir / 'config.json'}' has no valid {', '.join(missing)}: the run's config is damaged")
     total = config["epochs"] * config["steps"]
     lines = [f"{config['algorithm']} on {config['env']} ({run_dir})"]
     metrics = read_csv(metrics_path) if metrics_path.is_file() else {}

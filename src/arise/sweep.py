@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from arise import checkpoint
-from arise.config import RunConfig, read_json, validate
+from arise.config import RunConfig, check_plain_name, read_json, validate
 from arise.errors import CheckpointError, ConfigError, DivergedError
 
 if TYPE_CHECKING:
@@ -59,6 +59,7 @@ def load_study(path: str | Path) -> Study:
         raise ConfigError(f"{path}: unknown study keys {sorted(unknown)}; a study has {sorted(STUDY_KEYS)}")
     if "name" not in spec or "base" not in spec:
         raise ConfigError(f"{path}: a study needs 'name' and 'base' (a preset or config file)")
+    check_plain_name(spec["name"], str(path))
     seeds = spec.get("seeds", [0])
     if isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1:
         seeds = list(range(seeds))

@@ -439,7 +439,10 @@ def resume(run_dir: Path, overrides: list[str] | None = None,
     if changed:
         raise ConfigError(f"--resume cannot change {', '.join(sorted(changed))}: only "
                           f"{', '.join(sorted(RESUMABLE_CHANGES))}; start a new run instead")
-    done = int(payload["epoch"])
+    done = payload["epoch"]
+    if not isinstance(done, int) or isinstance(done, bool) or done < 0:
+        raise CheckpointError(f"the checkpoint of {run_dir} has no whole epoch count (got {done!r}): it is damaged; "
+                              "use another checkpoint")
     if config.epochs <= done:
         raise ConfigError(f"{run_dir} has trained {done} epochs (its checkpoint's); give --set epochs=N with "
                           f"N > {done} to train on")

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from arise.config import RunConfig, dump, read_json, validate
+from arise.config import RunConfig, check_plain_name, dump, read_json, validate
 from arise.errors import AriseError, ConfigError
 from arise.evaluate import Evaluation
 
@@ -120,6 +120,7 @@ def load_search(path: str | Path) -> Search:
         raise ConfigError(f"{path}: unknown search keys {sorted(unknown)}; a search has {sorted(SEARCH_KEYS)}")
     if not {"name", "base", "space"} <= set(spec) or not spec["space"]:
         raise ConfigError(f"{path}: a search needs 'name', 'base' (a preset or config file) and a non-empty 'space'")
+    check_plain_name(spec["name"], str(path))
     if not isinstance(spec["space"], dict) or not isinstance(spec.get("set", {}), dict):
         raise ConfigError(f"{path}: 'space' and 'set' must be JSON objects keyed by config key, e.g. "
                           '"space": {"tau": {"low": 0.001, "high": 0.1, "log": true}}')

@@ -277,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     plt_ = sub.add_parser("plot", help="curves with 95%% bootstrap bands, IQM table, across seeds",
                           description="Aggregate sweep directories or run directories: learning curves per "
-                          "configuration with mean and 95%% bootstrap CI over seeds, critic loss, and a "
+                          "configuration with mean and 95% bootstrap CI over seeds, critic loss, and a "
                           "markdown table of the final return and its IQM.")
     plt_.add_argument("paths", nargs="+", help="sweep or run directories")
     plt_.add_argument("--out", help="PNG path (default: FIRST_PATH/TITLE.png); the table goes beside it as .md")

@@ -92,6 +92,14 @@ def mismatch(error: BaseException) -> str:
     return (telling or lines or [type(error).__name__])[0][:160]
 
 
+def load_agent_state(agent: Any, state: dict[str, Any], problem: str, fix: str) -> None:
+    """agent.load_state_dict(state), or a one-line CheckpointError "problem (what did not fit); fix"."""
+    try:
+        agent.load_state_dict(state)
+    except (KeyError, RuntimeError, ValueError, TypeError) as error:
+        raise CheckpointError(f"{problem} ({mismatch(error)}); {fix}") from None
+
+
 def nonfinite_entries(state: Any, prefix: str = "") -> list[str]:
     """Names of the floating tensors in a (nested) state dict that hold NaN or inf."""
     if isinstance(state, dict):

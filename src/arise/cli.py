@@ -14,7 +14,6 @@ from arise.errors import AriseError
 EXIT_USER_ERROR = 2
 
 
-
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     value = int(text)
@@ -29,6 +28,7 @@ def seed_int(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be 0 or more (got {value})")
     return value
+
 
 def _train(args: argparse.Namespace) -> None:
     from arise import config as cfg

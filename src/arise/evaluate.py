@@ -98,9 +98,6 @@ def agent_from_payload(payload: dict, path: str | Path) -> tuple[RunConfig, Algo
         if missing := sorted(set(acting_state(agent.state_dict())) - set(state)):
             raise CheckpointError(f"policy file '{path}' has no {', '.join(missing)}: it is damaged; export it again")
         state = {**agent.state_dict(), **state}
-    try:
-        agent.load_state_dict(state)
-    except (KeyError, RuntimeError, ValueError, TypeError) as error:
-        raise CheckpointError(f"'{path}' does not fit the networks its own config describes "
-                              f"({checkpoint.mismatch(error)}); the file is damaged: use another checkpoint") from None
+    checkpoint.load_agent_state(agent, state, f"'{path}' does not fit the networks its own config describes",
+                                "the file is damaged: use another checkpoint")
     return config, agent

@@ -122,12 +122,18 @@ def read_csv(path: Path) -> dict[str, list[float]]:
     return columns if body else {}
 
 
-def read_run_config(run_dir: Path) -> dict[str, Any]:
-    """A run directory's config.json as a dict, or a one-line AriseError saying what is wrong with it."""
+def run_config_path(run_dir: Path) -> Path:
+    """A run directory's config.json, or a one-line AriseError where `run_dir` has none."""
     path = run_dir / "config.json"
     if not path.is_file():
-        raise AriseError(f"'{run_dir}' is not a run directory (no config.json): give a directory that arise "
-                         "train created")
+        raise AriseError(f"'{run_dir}' is not a run directory (it has no config.json): give a directory that "
+                         "arise train created")
+    return path
+
+
+def read_run_config(run_dir: Path) -> dict[str, Any]:
+    """A run directory's config.json as a dict, or a one-line AriseError saying what is wrong with it."""
+    path = run_config_path(run_dir)
     try:
         values = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError):

@@ -42,7 +42,9 @@ class Study:
     name: str
     runs: list[Run]
 
+
 DIVERGED = "DIVERGED"  # in a run directory: the agent diverged; the sweep counts the run as finished
+
 
 def _label(values: dict[str, Any]) -> str:
     def text(value: Any) -> str:
@@ -106,8 +108,10 @@ def execute(run: Run, sweep_dir: str, on_evaluation: EvaluationCallback | None =
 
     run_dir = Path(sweep_dir) / run.name
     state = status(run_dir, run.config)
-    if state in ("done", "diverged"):
-        return "skipped" if state == "done" else "diverged"
+    if state == "done":
+        return "skipped"
+    if state == "diverged":
+        return "diverged"
     try:
         if state == "partial":
             resume(run_dir, [f"epochs={run.config.epochs}"], on_evaluation)  # the study may have grown

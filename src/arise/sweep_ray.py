@@ -13,7 +13,7 @@ from pathlib import Path
 
 from arise.errors import AriseError
 from arise.evaluate import Evaluation
-from arise.sweep import Run, Study, execute, status
+from arise.sweep import DIVERGED, Run, Study, execute, status
 
 TUNE_DIR = "ray-tune"
 
@@ -80,6 +80,6 @@ def run_on_ray(study: Study, sweep_dir: Path, address: str, max_concurrent: int 
         if failed:
             raise AriseError(f"{len(failed)} of {len(pending)} runs failed on Ray: {', '.join(failed)}; their "
                              f"errors are in {sweep_dir / TUNE_DIR}; run the sweep again to retry them")
-    outcome = {"new": "trained", "partial": "resumed", "done": "skipped", "diverged": "diverged"}
-    diverged = {run.name for run in study.runs if status(sweep_dir / run.name, run.config) == "diverged"}
-    return ["diverged" if run.name in diverged else outcome[states[run.name]] for run in study.runs]
+    outcome = {"new": "trained", "partial": "resumed", "done": "skipped"}
+    return ["diverged" if (sweep_dir / run.name / DIVERGED).is_file() else outcome[states[run.name]]
+            for run in study.runs]

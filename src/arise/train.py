@@ -28,7 +28,7 @@ from arise.config import RunConfig, dump, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
 from arise.errors import CheckpointError, ConfigError, DivergedError, SimulatorError
 from arise.evaluate import Evaluation, evaluate
-from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog, truncate_csv
+from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog, run_config_path, truncate_csv
 from arise.runtime import configure
 
 # Called after every evaluation with (env step, result): sweeps report to Ray Tune, `arise tune` to Optuna
@@ -104,12 +104,9 @@ def load_agent_weights(agent: Algorithm, path: str, obs_dim: int, act_dim: int) 
     if broken := checkpoint.nonfinite_entries(payload.get("agent")):
         raise CheckpointError(f"checkpoint '{path}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): "
                               "set weights_path to an earlier checkpoint")
-    try:
-        agent.load_state_dict(payload["agent"])
-    except (KeyError, RuntimeError, ValueError, TypeError) as error:
-        kind = " (a policy file: weights_path needs a run's checkpoint)" if payload.get("kind") == "policy" else ""
-        raise CheckpointError(f"checkpoint '{path}'{kind} does not fit this config's networks "
-                              f"({checkpoint.mismatch(error)}); use the config it was trained with") from None
+    kind = " (a policy file: weights_path needs a run's checkpoint)" if payload.get("kind") == "policy" else ""
+    checkpoint.load_agent_state(agent, payload["agent"], f"checkpoint '{path}'{kind} does not fit this config's "
+                                "networks", "use the config it was trained with")
 
 
 class Trainer:
@@ -198,11 +195,8 @@ class Trainer:
 
     def restore(self, payload: dict[str, Any]) -> int:
         """Continue from a checkpoint of this run; returns the epoch to start at."""
-        try:
-            self.agent.load_state_dict(payload["agent"])
-        except (KeyError, RuntimeError, ValueError, TypeError) as error:
-            raise CheckpointError(f"the checkpoint of {self.run_dir} does not fit its config's networks "
-                                  f"({checkpoint.mismatch(error)}); it is not this run's checkpoint") from None
+        checkpoint.load_agent_state(self.agent, payload["agent"], f"the checkpoint of {self.run_dir} does not fit "
+                                    "its config's networks", "it is not this run's checkpoint")
         self.step, self.episodes = payload["step"], payload["episodes"]
         progress = payload["progress"]
         self.best_eval = progress["best_eval"]
@@ -426,10 +420,7 @@ def resume(run_dir: Path, overrides: list[str] | None = None,
     Overrides may change how long it runs (epochs) or how it logs, not what it learns."""
     from arise.config import load
 
-    if not (run_dir / "config.json").is_file():
-        raise ConfigError(f"'{run_dir}' is not a run directory (it has no config.json): give a directory "
-                          "that arise train created")
-    config = load(run_dir / "config.json", overrides)
+    config = load(run_config_path(run_dir), overrides)
     payload = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
     saved = validate(payload["config"], source=f"config stored in {run_dir}")
     changed = {k for k in set(RunConfig.model_fields) - RESUMABLE_CHANGES if getattr(config, k) != getattr(saved, k)}

@@ -124,11 +124,10 @@ def load_search(path: str | Path) -> Search:
     if not isinstance(spec["space"], dict) or not isinstance(spec.get("set", {}), dict):
         raise ConfigError(f"{path}: 'space' and 'set' must be JSON objects keyed by config key, e.g. "
                           '"space": {"tau": {"low": 0.001, "high": 0.1, "log": true}}')
-    for key in ("trials", "seed"):
-        value = spec.get(key, 1)
-        if not isinstance(value, int) or isinstance(value, bool) or value < (1 if key == "trials" else 0):
-            raise ConfigError(f"{path}: {key} must be a whole number {'>= 1' if key == 'trials' else '>= 0'} "
-                              f"(got {value!r})")
+    for key, minimum in (("trials", 1), ("seed", 0)):
+        value = spec.get(key, minimum)
+        if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+            raise ConfigError(f"{path}: {key} must be a whole number >= {minimum} (got {value!r})")
     objective = spec.get("objective", "mean")
     if objective not in OBJECTIVES:
         raise ConfigError(f"{path}: objective must be one of {', '.join(OBJECTIVES)} (got {objective!r})")

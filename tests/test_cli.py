@@ -201,6 +201,9 @@ def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, ca
     (run / "config.json").write_text("[1, 2]")
     assert main(["status", str(run)]) == EXIT_USER_ERROR
     assert "is not a JSON object of config keys" in capsys.readouterr().err
+    (run / "config.json").write_text('{"algorithm": "ddpg", "env": "pendulum", "epochs": 3, "steps": "x"}')
+    assert main(["status", str(run)]) == EXIT_USER_ERROR
+    assert "has no valid steps: the run's config is damaged" in capsys.readouterr().err
 
 
 def test_a_path_that_cannot_be_written_is_one_line_not_a_traceback(tmp_path, capsys) -> None:

@@ -8,7 +8,7 @@ import torch
 from arise import checkpoint
 from arise.cli import EXIT_USER_ERROR, main
 from arise.config import validate
-from arise.errors import DivergedError, SimulatorError
+from arise.errors import CheckpointError, DivergedError, SimulatorError
 from arise.log import read_csv
 from arise.train import Trainer, resume
 
@@ -117,6 +117,9 @@ def test_evaluating_a_diverged_checkpoint_is_refused(tmp_path, capsys) -> None:
     assert "holds NaN/inf in actor." in capsys.readouterr().err
     assert main(["export", str(run_dir), "--checkpoint", "latest", "--out", str(tmp_path / "p.pt")]) == EXIT_USER_ERROR
     assert "holds NaN/inf in actor." in capsys.readouterr().err and not (tmp_path / "p.pt").exists()
+    with pytest.raises(CheckpointError, match=r"holds NaN/inf in actor.* set weights_path to an earlier checkpoint"):
+        Trainer(validate({**TINY, "env": "Pendulum-v1", "load_weights": True, "weights_path": str(run_dir)}),
+                tmp_path / "warm-start")
 
 
 def test_a_checkpoint_of_a_diverged_agent_is_refused_and_the_old_one_kept(tmp_path) -> None:

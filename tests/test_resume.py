@@ -169,3 +169,14 @@ def test_resume_spots_a_checkpoint_of_another_run(tmp_path, capsys) -> None:
     config.write_text(config.read_text().replace('"env": "pendulum"', '"env": "inverted-pendulum"'))
     assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
     assert "was trained with another env or algorithm than its config.json says" in capsys.readouterr().err
+
+
+def test_a_checkpoint_without_a_whole_epoch_count_is_refused(tmp_path, capsys) -> None:
+    from arise import checkpoint
+
+    train(validate({**BASE, "epochs": 1}), tmp_path, "r")
+    latest = tmp_path / "r" / "checkpoints" / "latest.pt"
+    saved = checkpoint.load(latest)
+    checkpoint.save({**{k: v for k, v in saved.items() if k != "format"}, "epoch": "one"}, latest)
+    assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
+    assert "has no whole epoch count (got 'one')" in capsys.readouterr().err

@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from arise.cli import EXIT_USER_ERROR, main
 
@@ -61,6 +62,15 @@ def test_missing_and_corrupt_checkpoints(tmp_path, capsys) -> None:
     fails_cleanly(["train", "--runs-dir", runs, *TINY, "--set", "load_weights=true", "--set",
                    f"weights_path={corrupt}"], capsys, "is corrupt or not an arise checkpoint")
     fails_cleanly(["evaluate", str(corrupt)], capsys, "is corrupt")
+    cut_short = tmp_path / "cut.pt"
+    torch.save({"format": 1, "weights": torch.zeros(1000)}, cut_short)
+    whole = cut_short.read_bytes()
+    cut_short.write_bytes(whole[:-200])
+    fails_cleanly(["evaluate", str(cut_short)], capsys,
+                  "(the file is cut short or not a PyTorch zip file); use another")
+    cut_short.write_bytes(whole[: len(whole) // 2])  # torch's first sentence, never its advice after it
+    fails_cleanly(["evaluate", str(cut_short)], capsys,
+                  "(failed reading zip archive: failed finding central directory); use another checkpoint")
     assert not (tmp_path / "runs").exists()
 
 
@@ -97,6 +107,11 @@ def test_train_evaluate_and_reload(tmp_path, capsys) -> None:
     assert code == 0
     rows = (tmp_path / "b" / "metrics.csv").read_text().splitlines()
     assert len(rows) == 2 and "eval/mean_return" in rows[0]
+
+    # a path kept in params.json with load_weights false trains from scratch, and says so
+    code, out, _ = run_cli(["train", "--runs-dir", str(tmp_path), "--name", "c", *TINY,
+                            "--set", f"weights_path={run}"], capsys)
+    assert code == 0 and f"weights_path '{run}' is not loaded because load_weights is false" in out
 
 
 def test_random_benchmark_writes_figures(tmp_path, capsys) -> None:
@@ -195,6 +210,19 @@ def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, ca
     metrics.write_text(lines[0] + "\n")  # no epoch logged yet
     assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == EXIT_USER_ERROR
     assert "has no evaluation yet" in capsys.readouterr().err
+    assert main(["status", str(run)]) == 0  # the checkpoint is still reported
+    assert "no epoch logged yet\n  checkpoint: latest.pt at 300 steps" in capsys.readouterr().out
+    latest = run / "checkpoints" / "latest.pt"
+    whole = latest.read_bytes()
+    latest.write_bytes(whole[: len(whole) // 2])  # cut short: torch's reason, without its advice
+    assert main(["status", str(run)]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert "is corrupt or not an arise checkpoint (" in err and "); use another checkpoint or retrain" in err
+    assert "likelihood" not in err and "Traceback" not in err
+    torch.save({"format": 1, "step": "300"}, latest)
+    assert main(["status", str(run)]) == EXIT_USER_ERROR
+    assert "has no whole step count (got '300'): it is damaged" in capsys.readouterr().err
+    latest.write_bytes(whole)
     metrics.write_text(intact)
     assert main(["plot", str(run), "--out", str(tmp_path / "p.txt")]) == EXIT_USER_ERROR
     assert "give a .png, .pdf or .svg file" in capsys.readouterr().err

@@ -90,8 +90,17 @@ def test_overrides_are_json_values_and_validated() -> None:
     assert (config.tau, config.seed, config.env) == (0.005, 3, "pendulum")
     with pytest.raises(ConfigError, match="not key=value"):
         parse_overrides(["tau"])
-    with pytest.raises(ConfigError, match="unknown key 'sigmaa'; did you mean 'sigma'"):
+    with pytest.raises(ConfigError, match=r"^unknown key '--set sigmaa'; did you mean 'sigma'"):
         load("ddpg/pendulum", ["sigmaa=0.1"])
+
+
+def test_errors_name_the_override_or_the_file_they_come_from(tmp_path) -> None:
+    with pytest.raises(ConfigError, match=r"^--set tau: Input should be less than or equal to 1 \(got 5\)$"):
+        load("ddpg/pendulum", ["tau=5"])
+    bad_file = tmp_path / "params.json"
+    bad_file.write_text('{"gamma": 2}')
+    with pytest.raises(ConfigError, match=rf"^{bad_file}: gamma: .*; --set tau: .*\(got 5\)$"):
+        load(bad_file, ["tau=5"])
 
 
 def test_resolved_config_round_trips_through_json(tmp_path) -> None:

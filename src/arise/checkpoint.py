@@ -6,6 +6,7 @@ checkpoint from elsewhere cannot run code.
 
 from __future__ import annotations
 
+import errno
 import os
 import pickle
 import tempfile
@@ -82,7 +83,13 @@ def _reason(error: BaseException) -> str:
     text = str(error).strip()
     if text.startswith("Weights only load failed"):
         return "not a PyTorch file of plain tensors"
-    return text.splitlines()[0] if text else type(error).__name__
+    if text.startswith("mmap can only be used"):
+        return "not a PyTorch zip file"
+    if isinstance(error, OSError) and error.errno == errno.EINVAL:  # torch's reader on a file cut short
+        return "the file is cut short or not a PyTorch zip file"
+    first = text.splitlines()[0] if text else type(error).__name__
+    # torch's advice (to load unsafely, or that the file may be corrupted) follows its first sentence
+    return first.split(". ")[0].removeprefix("PytorchStreamReader ")[:160]
 
 
 def mismatch(error: BaseException) -> str:

@@ -190,25 +190,30 @@ def _closest(name: str) -> str:
     return f"; did you mean '{match[0]}'?" if match else "; see `arise train --help-config`"
 
 
-def _one_line(error: ValidationError, source: str) -> str:
-    parts = []
+def _one_line(error: ValidationError, source: str, from_set: frozenset[str]) -> str:
+    """Every problem on one line, each named where it came from: the file, or `--set` for an override."""
+    parts, all_from_set = [], True
     for item in error.errors():
         where = ".".join(str(p) for p in item["loc"])
+        by_set = bool(item["loc"]) and item["loc"][0] in from_set
+        all_from_set &= by_set
+        label = f"--set {where}" if by_set else where
         if item["type"] == "extra_forbidden":
-            parts.append(f"unknown key '{where}'{_closest(str(item['loc'][0]))}")
+            parts.append(f"unknown key '{label}'{_closest(str(item['loc'][0]))}")
         elif where:
-            parts.append(f"{where}: {item['msg']} (got {item['input']!r})")
+            parts.append(f"{label}: {item['msg']} (got {item['input']!r})")
         else:
             parts.append(item["msg"].removeprefix("Value error, "))
-    return f"{source}: " + "; ".join(parts)
+    return "; ".join(parts) if all_from_set else f"{source}: " + "; ".join(parts)
 
 
-def validate(values: dict[str, Any], source: str = "config") -> RunConfig:
-    """Build a RunConfig from plain values; any problem becomes one ConfigError line."""
+def validate(values: dict[str, Any], source: str = "config", from_set: frozenset[str] = frozenset()) -> RunConfig:
+    """Build a RunConfig from plain values; any problem becomes one ConfigError line. `from_set` names
+    the keys that came from `--set`, so their errors name the override rather than `source`."""
     try:
         return RunConfig(**values)
     except ValidationError as error:
-        raise ConfigError(_one_line(error, source)) from None
+        raise ConfigError(_one_line(error, source, from_set)) from None
 
 
 def preset_names() -> list[str]:
@@ -271,8 +276,9 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
 def load(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
     """Read a config (or the default preset), apply `--set` overrides, validate."""
     values = read_json(path or DEFAULT_PRESET)
-    values.update(parse_overrides(overrides or []))
-    return validate(values, source=str(path or f"preset {DEFAULT_PRESET}"))
+    from_set = parse_overrides(overrides or [])
+    values.update(from_set)
+    return validate(values, source=str(path or f"preset {DEFAULT_PRESET}"), from_set=frozenset(from_set))
 
 
 def dump(config: RunConfig, path: Path) -> None:

@@ -48,36 +48,47 @@ def run_status(run_dir: Path) -> str:
     total = config["epochs"] * config["steps"]
     lines = [f"{config['algorithm']} on {config['env']} ({run_dir})"]
     metrics = read_csv(metrics_path) if metrics_path.is_file() else {}
-    if not metrics:
-        return "\n".join([*lines, "  no epoch finished yet"])
+    lines += _progress_lines(metrics, metrics_path, total) if metrics else ["  no epoch logged yet"]
+    checkpoint_line = _checkpoint_line(run_dir)
+    return "\n".join(lines + ([checkpoint_line] if checkpoint_line else []))
+
+
+def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: int) -> list[str]:
+    """Progress and speed, then the last and best evaluation, from metrics.csv."""
     if not {"step", "time/elapsed_s", "time/sps"} <= metrics.keys():
         raise AriseError(f"'{metrics_path}' lacks the step and time/* columns: it is not an arise metrics file")
-
     step, elapsed = metrics["step"][-1], metrics["time/elapsed_s"][-1]
     recent = [v for v in metrics["time/sps"][-RECENT_EPOCHS:] if not math.isnan(v)]
     sps = sum(recent) / len(recent) if recent else math.nan
     left = (total - step) / sps / 3600 if sps > 0 and step < total else 0.0
-    lines.append(f"  progress: {step:,.0f} of {total:,} steps, {elapsed / 3600:.2f} h of training, "
-                 f"{sps:.0f} steps/s over the last {len(recent)} epochs" + (f", ~{left:.1f} h to go" if left else ""))
+    lines = [f"  progress: {step:,.0f} of {total:,} steps, {elapsed / 3600:.2f} h of training, "
+             f"{sps:.0f} steps/s over the last {len(recent)} epochs" + (f", ~{left:.1f} h to go" if left else "")]
     evaluations = metrics.get("eval/mean_return", [])
     last = _last(evaluations)
     if last is not None:
         best_row = max((r for r, v in enumerate(evaluations) if not math.isnan(v)), key=lambda r: evaluations[r])
         lines.append(f"  last evaluation: {evaluation_line(metrics, last[0])}")
         lines.append(f"  best evaluation: {evaluation_line(metrics, best_row)}")
+    return lines
+
+
+def _checkpoint_line(run_dir: Path) -> str | None:
+    """Where latest.pt stands and whether the replay memory is saved with it; None without a checkpoint."""
     directory = run_dir / checkpoint.CHECKPOINT_DIR
     latest, memory = directory / checkpoint.LATEST, directory / checkpoint.MEMORY
-    if latest.is_file():
-        # mmap: old checkpoints may hold gigabytes of memory inline
-        saved = checkpoint.load(latest, mmap=True, needs=("step",))
-        text = f"  checkpoint: {checkpoint.LATEST} at {saved['step']:,} steps, written {_age(latest)}"
-        if "memory" in saved:
-            text += "; the replay memory inside it"
-        elif saved.get("memory_step") is None:
-            text += "; no replay memory saved (a resume refills it: see save_buffer)"
-        elif memory.is_file():
-            text += f"; replay memory beside it ({checkpoint.MEMORY}, {memory.stat().st_size / 1e9:.2f} GB)"
-        else:
-            text += f"; its {checkpoint.MEMORY} is missing (a resume refills the memory)"
-        lines.append(text)
-    return "\n".join(lines)
+    if not latest.is_file():
+        return None
+    # mmap: old checkpoints may hold gigabytes of memory inline
+    saved = checkpoint.load(latest, mmap=True, needs=("step",))
+    step = saved["step"]
+    if not isinstance(step, int) or isinstance(step, bool):
+        raise AriseError(f"checkpoint '{latest}' has no whole step count (got {step!r}): it is damaged; "
+                         "use another checkpoint or retrain")
+    text = f"  checkpoint: {checkpoint.LATEST} at {step:,} steps, written {_age(latest)}"
+    if "memory" in saved:
+        return text + "; the replay memory inside it"
+    if saved.get("memory_step") is None:
+        return text + "; no replay memory saved (a resume refills it: see save_buffer)"
+    if memory.is_file():
+        return text + f"; replay memory beside it ({checkpoint.MEMORY}, {memory.stat().st_size / 1e9:.2f} GB)"
+    return text + f"; its {checkpoint.MEMORY} is missing (a resume refills the memory)"

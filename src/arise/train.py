@@ -126,6 +126,9 @@ class Trainer:
                                     self.act_dim, config.seed)
         if config.load_weights:
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
+        elif config.weights_path:  # kept in params.json while training from scratch, as the report's flag allows
+            print(f"note: weights_path '{config.weights_path}' is not loaded because load_weights is false; "
+                  "set load_weights true to start from it")
         self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
         self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
         returns = {"n_step": config.n_step, "gamma": config.gamma}

@@ -52,8 +52,10 @@ def _evaluate(args: argparse.Namespace) -> None:
     from arise.bodies import EpisodeTracker, make_probe
     from arise.envs import make_env
     from arise.evaluate import evaluate, load_agent
+    from arise.runtime import ACTING_THREADS, configure
 
     config, agent = load_agent(args.run, f"{args.checkpoint}.pt")
+    configure(ACTING_THREADS)
     env = make_env(config.env)
     try:
         result = evaluate(agent, env, args.episodes, args.seed if args.seed is not None else config.seed,
@@ -84,9 +86,11 @@ def _explore(args: argparse.Namespace) -> None:
 def _record(args: argparse.Namespace, source: str | Path, which: str = "latest.pt") -> None:
     """`render` and `walk`: one recorded episode of the agent in `source` (run, checkpoint or policy)."""
     from arise.evaluate import load_agent
+    from arise.runtime import ACTING_THREADS, configure
     from arise.video import record_episode
 
     config, agent = load_agent(source, which)
+    configure(ACTING_THREADS)
     recording = record_episode(agent, config.env, Path(args.out), seed=args.seed if args.seed is not None
                                else config.seed, fps=args.fps, max_steps=args.max_steps,
                                frame_skip=args.frame_skip, size=args.size)

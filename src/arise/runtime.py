@@ -10,6 +10,9 @@ import torch
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
 _HEAP_LIMIT = 64 << 20
+# Acting on one observation at a time: a second thread only adds synchronisation (`arise evaluate`, 10
+# Humanoid-v5 episodes beside a training run: 25.3 s with torch's default 2 threads, 10.9 s with one).
+ACTING_THREADS = 1
 
 
 def keep_tensors_on_the_heap() -> bool:
@@ -30,7 +33,7 @@ def keep_tensors_on_the_heap() -> bool:
 
 
 def configure(threads: int) -> None:
-    """Called once per training run, before networks are built."""
+    """Called once per run (training, or acting from a checkpoint), before the networks work."""
     keep_tensors_on_the_heap()
     if threads:
         torch.set_num_threads(threads)

@@ -1,5 +1,7 @@
 """train(N) + save + resume + train(N) equals train(2N), bit for bit, on the CPU."""
 
+import math
+
 import pytest
 
 from arise.cli import EXIT_USER_ERROR, main
@@ -141,6 +143,22 @@ def test_resume_refuses_to_train_no_further_and_leaves_the_run_alone(tmp_path, c
         assert main(["train", "--resume", str(tmp_path / "r"), "--set", epochs]) == EXIT_USER_ERROR
         assert "has trained 2 epochs" in capsys.readouterr().err
     assert (tmp_path / "r" / "config.json").read_text() == config_before
+
+
+def test_a_run_logged_before_a_column_existed_gets_it_on_resume(tmp_path) -> None:
+    """Runs outlive code versions: a metrics.csv without eval/falls is widened, never misaligned."""
+    import csv
+
+    train(validate({**BASE, "epochs": 2}), tmp_path, "r")
+    path = tmp_path / "r" / "metrics.csv"
+    rows = list(csv.reader(path.open()))
+    falls = rows[0].index("eval/falls")
+    path.write_text("".join(",".join(row[:falls] + row[falls + 1:]) + "\n" for row in rows))  # an older layout
+    resume(tmp_path / "r", ["epochs=4"])
+    metrics = read_csv(path)
+    assert metrics["step"] == [100, 200, 300, 400] and list(metrics)[-1] == "eval/falls"
+    assert math.isnan(metrics["eval/falls"][1]) and metrics["eval/falls"][3] == 0  # Pendulum never falls
+    assert metrics["eval/mean_length"][3] == 200
 
 
 def test_a_metrics_row_cut_short_by_a_kill_is_dropped_on_resume(tmp_path) -> None:

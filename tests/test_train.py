@@ -74,3 +74,15 @@ def test_run_names_stay_inside_the_runs_directory(tmp_path) -> None:
     with pytest.raises(ConfigError, match="is a file: give a directory"):
         train(validate(TINY), tmp_path / "file", "run")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # nothing written
+
+
+def test_evaluations_log_how_many_episodes_fell(tmp_path, capsys) -> None:
+    from arise.cli import main
+
+    run = train(validate({**TINY, "env": "inverted-pendulum", "epochs": 1, "eval_episodes": 3}), tmp_path, "run")
+    metrics = read_csv(run.run_dir / "metrics.csv")
+    lengths = [episode.length for episode in run.evaluations[-1][1].episodes]
+    assert metrics["eval/falls"] == [sum(length < 1000 for length in lengths)] == [3]  # untrained: it tips over
+    capsys.readouterr()
+    assert main(["status", str(run.run_dir)]) == 0
+    assert ", falls 3" in capsys.readouterr().out

@@ -46,13 +46,18 @@ class Evaluation:
     def mean_length(self) -> float:
         return float(np.mean([e.length for e in self.episodes]))
 
+    @property
+    def falls(self) -> int:
+        """Episodes that ended by a fall rather than the time limit."""
+        return sum(e.terminated for e in self.episodes)
+
     def mean_metric(self, name: str) -> float | None:
         values = [e.metrics[name] for e in self.episodes if name in e.metrics]
         return float(np.mean(values)) if values else None
 
     def summary(self) -> str:
         text = (f"return {self.mean:.1f} ± {self.std:.1f} over {len(self.episodes)} episodes "
-                f"(length {self.mean_length:.0f}, falls {sum(e.terminated for e in self.episodes)}")
+                f"(length {self.mean_length:.0f}, falls {self.falls}")
         distance = self.mean_metric("distance")
         return text + (f", distance {distance:.2f} m)" if distance is not None else ")")
 

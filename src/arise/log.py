@@ -19,7 +19,7 @@ EPOCH_FIELDS = [
     "rollout/epoch_reward", "rollout/episode_reward", "rollout/average_reward", "rollout/episode_length",
     "rollout/reward_per_action", "rollout/episodes", "rollout/fell", "rollout/nonfinite", "rollout/noise_scale",
     "train/critic_loss", "train/actor_loss", "train/q_mean", "train/actor_lr", "train/critic_lr",
-    "eval/mean_return", "eval/std_return", "eval/mean_length",
+    "eval/mean_return", "eval/std_return", "eval/mean_length", "eval/falls",
 ]
 EPISODE_FIELDS = ["episode", "step", "return", "length", "terminated"]
 
@@ -28,8 +28,10 @@ class CsvLog:
     """Appends rows with a fixed header; empty cells where a value is absent this row."""
 
     def __init__(self, path: Path, fields: list[str]) -> None:
-        self.fields = fields
         new = not path.exists() or path.stat().st_size == 0
+        if not new:  # a resumed run: its file may predate some of these columns
+            fields = _widen(path, fields)
+        self.fields = fields
         self.handle = path.open("a", newline="")
         self.writer = csv.DictWriter(self.handle, fieldnames=fields, extrasaction="ignore")
         if new:
@@ -41,6 +43,20 @@ class CsvLog:
 
     def close(self) -> None:
         self.handle.close()
+
+
+def _widen(path: Path, fields: list[str]) -> list[str]:
+    """The header to go on writing `path` with: its own where it has every field, else its own plus the
+    missing fields at the end, written into the file (earlier rows get empty cells there)."""
+    header, body = whole_rows(path)
+    missing = [field for field in fields if field not in header]
+    if not missing:
+        return header
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as handle:
+        csv.writer(handle).writerows([header + missing, *(row + [""] * len(missing) for row in body)])
+    tmp.replace(path)
+    return header + missing
 
 
 def _cell(value: Any) -> Any:

@@ -28,10 +28,12 @@ def _age(path: Path) -> str:
 
 def evaluation_line(metrics: dict[str, list[float]], row: int) -> str:
     cells = {key: metrics[key][row] for key in ("eval/mean_return", "eval/std_return", "eval/mean_length",
-                                                 "eval/distance") if key in metrics}
+                                                 "eval/falls", "eval/distance") if key in metrics}
     text = f"{cells['eval/mean_return']:.1f} ± {cells.get('eval/std_return', math.nan):.1f}"
     if not math.isnan(cells.get("eval/mean_length", math.nan)):
         text += f", length {cells['eval/mean_length']:.0f}"
+    if not math.isnan(cells.get("eval/falls", math.nan)):  # runs logged before this column have none
+        text += f", falls {cells['eval/falls']:.0f}"
     if not math.isnan(cells.get("eval/distance", math.nan)):
         text += f", distance {cells['eval/distance']:.2f} m"
     return f"{text} at {metrics['step'][row]:,.0f} steps"

@@ -404,7 +404,7 @@ class Trainer:
         if self.tensorboard:
             self.tensorboard.histograms(network_tensors(self.agent), self.step)
         row = {"eval/mean_return": evaluation.mean, "eval/std_return": evaluation.std,
-               "eval/mean_length": evaluation.mean_length,
+               "eval/mean_length": evaluation.mean_length, "eval/falls": evaluation.falls,
                **{f"eval/{k}": v for k, v in mean_by_key([e.metrics for e in evaluation.episodes]).items()}}
         if not self.config.train:
             self._log({"epoch": epoch, "step": self.step, **row})

@@ -3,8 +3,11 @@
 For each case it prints training steps/s (one env step + one update per step, after a random warm-up
 that fills the memory) for arise and for SB3 with the same network sizes, batch, update schedule and
 exploration, and their ratio (target: arise >= 2.5x); then arise's bare update cost (no env) and
-env-only cost, and how close the loop comes to their sum (target: within 15%). Needs the bench
-extra: pip install -e '.[bench]'.
+env-only cost, and how close the loop comes to their sum (target: within 15%). Last, the floor under
+each update: its matrix-product FLOPs (counted by torch's FlopCounterMode on arise's own update) at
+this core's measured matmul throughput for the case's sizes and precision, as in
+shared/tools/roofline.py; "best ratio" is the most any implementation could reach against SB3 here
+(SB3's step time over floor + env step). Needs the bench extra: pip install -e '.[bench]'.
 
     python benchmarks/throughput.py [--steps 1000] [--cases ddpg-report td3 sac]
 
@@ -71,6 +74,32 @@ def bare_costs(trainer: Trainer, config: RunConfig, repeats: int = 200) -> tuple
     return update_ms, env_ms
 
 
+def update_flops(trainer: Trainer, config: RunConfig) -> float:
+    """Matrix-product FLOPs of one update, averaged over two (TD3 steps its actor every other update)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    batch = trainer.memory.samples(config.batch_size)
+    with FlopCounterMode(display=False) as counter:
+        trainer.agent.update(batch)
+        trainer.agent.update(batch)
+    return counter.get_total_flops() / 2
+
+
+def matmul_flops_per_s(config: RunConfig, seconds: float = 1.0) -> float:
+    """This core's throughput on a [batch, first hidden] x [first hidden, second hidden] product in
+    the case's precision: the size that dominates its update."""
+    dtype = torch.bfloat16 if config.precision == "bf16" else torch.float32
+    k, n = config.critic_layers[0], config.critic_layers[-1]
+    a, b = torch.randn(config.batch_size, k).to(dtype), torch.randn(k, n).to(dtype)
+    for _ in range(10):
+        a @ b
+    reps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        a @ b
+        reps += 1
+    return 2 * config.batch_size * k * n * reps / (time.perf_counter() - start)
+
+
 def sb3_sps(case: str, config: RunConfig) -> float:
     import gymnasium as gym
     from stable_baselines3 import DDPG, SAC, TD3
@@ -116,15 +145,17 @@ def main() -> None:
         config = bench_config(case, args.steps)
         ours, trainer = arise_sps(config)
         update_ms, env_ms = bare_costs(trainer, config)
+        floor_ms = update_flops(trainer, config) / matmul_flops_per_s(config) * 1e3
         peer = sb3_sps(case, config)
         loop_ms = 1e3 / ours
-        rows.append((case, config.env, ours, peer, update_ms, env_ms, loop_ms))
+        rows.append((case, config.env, ours, peer, update_ms, env_ms, loop_ms, floor_ms))
         print(f"  {case}: arise {ours:.0f} steps/s, SB3 {peer:.0f} steps/s", flush=True)
     print(f"\n{'case':12} {'env':16} {'arise sps':>9} {'SB3 sps':>8} {'ratio':>6} {'update ms':>9} {'env ms':>7} "
-          f"{'loop ms':>8} {'loop/(update+env)':>18}")
-    for case, env, ours, peer, update_ms, env_ms, loop_ms in rows:
+          f"{'loop ms':>8} {'loop/(update+env)':>18} {'floor ms':>8} {'update/floor':>12} {'best ratio':>10}")
+    for case, env, ours, peer, update_ms, env_ms, loop_ms, floor_ms in rows:
         print(f"{case:12} {env:16} {ours:9.0f} {peer:8.0f} {ours / peer:5.2f}x {update_ms:9.2f} {env_ms:7.2f} "
-              f"{loop_ms:8.2f} {loop_ms / (update_ms + env_ms):17.2f}x")
+              f"{loop_ms:8.2f} {loop_ms / (update_ms + env_ms):17.2f}x {floor_ms:8.2f} {update_ms / floor_ms:11.1f}x "
+              f"{1e3 / peer / (floor_ms + env_ms):9.1f}x")
     print("targets: ratio >= 2.5x; loop within 15% of update + env (<= 1.15x). One torch thread each.")
 
 

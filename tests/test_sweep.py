@@ -127,6 +127,11 @@ def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys
     other = run("tau", "seed=5", "tau=0.5")
     assert main(["plot", seeds[0], other, "--seeds-of", "x"]) == EXIT_USER_ERROR
     assert "differ in tau: only runs that differ in their seed can be pooled" in capsys.readouterr().err
+    # a run started before a key existed has that key's default: it pools with runs that name it
+    older = json.loads((tmp_path / "s1" / "config.json").read_text())
+    assert older.pop("n_step") == 1
+    (tmp_path / "s1" / "config.json").write_text(json.dumps(older))
+    assert load_groups([tmp_path / "s0", tmp_path / "s1"], seeds_of="x")["x"].returns.shape == (2, 2)
 
 
 def test_a_diverged_run_is_recorded_and_the_sweep_finishes(tmp_path, monkeypatch) -> None:

@@ -84,14 +84,16 @@ def sweep_runs(sweep_dir: Path) -> list[str]:
 def check_same_configuration(paths: list[Path]) -> None:
     """Runs pooled as seeds must differ only in their seed and in what a resume may change (epochs,
     intervals, threads, precision...): else their band would mix configurations."""
+    from arise.config import RunConfig
     from arise.train import RESUMABLE_CHANGES
 
+    defaults = {name: field.default for name, field in RunConfig.model_fields.items()}
     configs = {}
     for path in paths:
         if not (path / "config.json").is_file() or not (path / "metrics.csv").is_file():
             raise AriseError(f"'{path}' is not a run directory (config.json and metrics.csv): --seeds-of pools "
                              "run directories")
-        configs[path] = read_run_config(path)
+        configs[path] = {**defaults, **read_run_config(path)}  # a key added since the run started: its default
     if len({path.resolve() for path in paths}) < len(paths):
         raise AriseError("a run directory is named twice: each seed counts once; name each run once")
     seeds = [configs[path].get("seed") for path in paths]

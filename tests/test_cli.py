@@ -98,10 +98,14 @@ def test_train_evaluate_and_reload(tmp_path, capsys) -> None:
     assert json.loads((run / "config.json").read_text())["epochs"] == 2
     assert (run / "checkpoints" / "latest.pt").is_file() and (run / "checkpoints" / "best.pt").is_file()
 
+    threads = torch.get_num_threads()
     torch.set_num_threads(2)
-    code, out, _ = run_cli(["evaluate", str(run), "--episodes", "2"], capsys)
+    try:
+        code, out, _ = run_cli(["evaluate", str(run), "--episodes", "2"], capsys)
+        assert torch.get_num_threads() == 1  # acting one observation at a time: one thread is fastest
+    finally:
+        torch.set_num_threads(threads)
     assert code == 0 and "return" in out and "± " in out and "over 2 episodes" in out
-    assert torch.get_num_threads() == 1  # acting one observation at a time: one thread is fastest
 
     # the report's load_weights + train: false evaluates the saved agent without training it
     code, out, _ = run_cli(["train", "--runs-dir", str(tmp_path), "--name", "b", *TINY, "--set", "train=false",

@@ -1,4 +1,5 @@
 import json
+import re
 
 import pytest
 
@@ -90,7 +91,7 @@ def test_overrides_are_json_values_and_validated() -> None:
     assert (config.tau, config.seed, config.env) == (0.005, 3, "pendulum")
     with pytest.raises(ConfigError, match="not key=value"):
         parse_overrides(["tau"])
-    with pytest.raises(ConfigError, match=r"^unknown key '--set sigmaa'; did you mean 'sigma'"):
+    with pytest.raises(ConfigError, match=r"^--set sigmaa: unknown key; did you mean 'sigma'"):
         load("ddpg/pendulum", ["sigmaa=0.1"])
 
 
@@ -99,7 +100,7 @@ def test_errors_name_the_override_or_the_file_they_come_from(tmp_path) -> None:
         load("ddpg/pendulum", ["tau=5"])
     bad_file = tmp_path / "params.json"
     bad_file.write_text('{"gamma": 2}')
-    with pytest.raises(ConfigError, match=rf"^{bad_file}: gamma: .*; --set tau: .*\(got 5\)$"):
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(bad_file))}: gamma: .*; --set tau: .*\(got 5\)$"):
         load(bad_file, ["tau=5"])
 
 

@@ -152,13 +152,18 @@ def test_a_run_logged_before_a_column_existed_gets_it_on_resume(tmp_path) -> Non
     train(validate({**BASE, "epochs": 2}), tmp_path, "r")
     path = tmp_path / "r" / "metrics.csv"
     rows = list(csv.reader(path.open()))
-    falls = rows[0].index("eval/falls")
-    path.write_text("".join(",".join(row[:falls] + row[falls + 1:]) + "\n" for row in rows))  # an older layout
+    before = read_csv(path)
+    dropped = rows[0].index("train/q_mean")  # an older layout, without a column in the middle
+    path.write_text("".join(",".join(row[:dropped] + row[dropped + 1:]) + "\n" for row in rows))
     resume(tmp_path / "r", ["epochs=4"])
+    header = next(csv.reader(path.open()))
+    assert header == [name for name in rows[0] if name != "train/q_mean"] + ["train/q_mean"]
     metrics = read_csv(path)
-    assert metrics["step"] == [100, 200, 300, 400] and list(metrics)[-1] == "eval/falls"
-    assert math.isnan(metrics["eval/falls"][1]) and metrics["eval/falls"][3] == 0  # Pendulum never falls
-    assert metrics["eval/mean_length"][3] == 200
+    assert metrics["step"] == [100, 200, 300, 400]
+    assert metrics["eval/mean_return"][1] == before["eval/mean_return"][1]  # earlier rows unchanged
+    q_values = metrics["train/q_mean"]
+    assert all(math.isnan(q) for q in q_values[:2]) and all(math.isfinite(q) for q in q_values[2:])
+    assert metrics["eval/mean_length"][3] == 200 and metrics["eval/falls"][3] == 0  # Pendulum never falls
 
 
 def test_a_metrics_row_cut_short_by_a_kill_is_dropped_on_resume(tmp_path) -> None:

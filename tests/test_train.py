@@ -86,3 +86,18 @@ def test_evaluations_log_how_many_episodes_fell(tmp_path, capsys) -> None:
     capsys.readouterr()
     assert main(["status", str(run.run_dir)]) == 0
     assert ", falls 3" in capsys.readouterr().out
+
+
+def test_csv_logs_reopened_after_a_kill_never_run_rows_together(tmp_path) -> None:
+    from arise.errors import AriseError
+    from arise.log import CsvLog, truncate_csv
+
+    path = tmp_path / "metrics.csv"
+    path.write_text("step,value\n1,0.5\n2,0.")  # killed while writing row 2
+    log = CsvLog(path, ["step", "value"])
+    log.write({"step": 2, "value": 0.25})
+    log.close()
+    assert path.read_text() == "step,value\n1,0.5\n2,0.25\n"
+    path.write_text("epoch,st\n")  # a header cut short
+    with pytest.raises(AriseError, match="has no step column"):
+        truncate_csv(path, "step", 1)

@@ -199,7 +199,8 @@ def _one_line(error: ValidationError, source: str, from_set: frozenset[str]) -> 
         all_from_set &= by_set
         label = f"--set {where}" if by_set else where
         if item["type"] == "extra_forbidden":
-            parts.append(f"unknown key '{label}'{_closest(str(item['loc'][0]))}")
+            unknown = f"--set {where}: unknown key" if by_set else f"unknown key '{where}'"
+            parts.append(unknown + _closest(str(item["loc"][0])))
         elif where:
             parts.append(f"{label}: {item['msg']} (got {item['input']!r})")
         else:

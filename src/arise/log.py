@@ -9,6 +9,7 @@ import csv
 import io
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -50,12 +51,8 @@ def _widen(path: Path, fields: list[str]) -> list[str]:
     missing fields at the end, written into the file (earlier rows get empty cells there)."""
     header, body = whole_rows(path)
     missing = [field for field in fields if field not in header]
-    if not missing:
-        return header
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as handle:
-        csv.writer(handle).writerows([header + missing, *(row + [""] * len(missing) for row in body)])
-    tmp.replace(path)
+    if missing or not path.read_bytes().endswith(b"\n"):  # a row cut short must not run into the next
+        replace_rows(path, [header + missing, *(row + [""] * len(missing) for row in body)])
     return header + missing
 
 
@@ -110,12 +107,20 @@ def truncate_csv(path: Path, column: str, last: float) -> None:
     header, body = whole_rows(path)
     if not header:
         return
+    if column not in header:
+        raise AriseError(f"'{path}' has no {column} column: it is not a file arise wrote, or its header is damaged")
     index = header.index(column)
-    kept = [header] + [row for number, row in enumerate(body, start=2)
-                       if _number(path, number, column, row[index]) <= last]
+    replace_rows(path, [header] + [row for number, row in enumerate(body, start=2)
+                                   if _number(path, number, column, row[index]) <= last])
+
+
+def replace_rows(path: Path, rows: list[list[str]]) -> None:
+    """Rewrite a CSV so that a kill or power loss leaves the old file or the new one, whole."""
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as handle:
-        csv.writer(handle).writerows(kept)
+        csv.writer(handle).writerows(rows)
+        handle.flush()
+        os.fsync(handle.fileno())
     tmp.replace(path)
 
 

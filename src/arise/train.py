@@ -126,9 +126,6 @@ class Trainer:
                                     self.act_dim, config.seed)
         if config.load_weights:
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
-        elif config.weights_path:  # kept in params.json while training from scratch, as the report's flag allows
-            print(f"note: weights_path '{config.weights_path}' is not loaded because load_weights is false; "
-                  "set load_weights true to start from it")
         self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
         self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
         returns = {"n_step": config.n_step, "gamma": config.gamma}
@@ -454,4 +451,7 @@ def train(config: RunConfig, runs_root: Path = Path("runs"), name: str | None = 
     """Validate everything, then run. Errors before the loop leave no files behind."""
     run_dir = new_run_dir(config, runs_root, name)
     trainer = Trainer(config, run_dir, on_evaluation)
+    if config.weights_path and not config.load_weights:  # kept in params.json while training from scratch
+        print(f"note: weights_path '{config.weights_path}' is not loaded because load_weights is false; "
+              "set load_weights true to start from it")
     return trainer.run()

@@ -414,12 +414,13 @@ class Trainer:
             self.tensorboard.write(row, self.step)
 
 
-def resume(run_dir: Path, overrides: list[str] | None = None,
+def resume(run_dir: str | Path, overrides: list[str] | None = None,
            on_evaluation: EvaluationCallback | None = None) -> TrainResult:
     """Continue a run from its latest checkpoint, in the same directory (`arise train --resume`).
     Overrides may change how long it runs (epochs) or how it logs, not what it learns."""
     from arise.config import load
 
+    run_dir = Path(run_dir)
     config = load(run_config_path(run_dir), overrides)
     payload = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
     saved = validate(payload["config"], source=f"config stored in {run_dir}")
@@ -446,10 +447,10 @@ def overrides_touch(overrides: list[str] | None, keys: set[str]) -> bool:
     return any(pair.partition("=")[0].strip() in keys for pair in overrides or [])
 
 
-def train(config: RunConfig, runs_root: Path = Path("runs"), name: str | None = None,
+def train(config: RunConfig, runs_root: str | Path = Path("runs"), name: str | None = None,
           on_evaluation: EvaluationCallback | None = None) -> TrainResult:
     """Validate everything, then run. Errors before the loop leave no files behind."""
-    run_dir = new_run_dir(config, runs_root, name)
+    run_dir = new_run_dir(config, Path(runs_root), name)
     trainer = Trainer(config, run_dir, on_evaluation)
     if config.weights_path and not config.load_weights:  # kept in params.json while training from scratch
         print(f"note: weights_path '{config.weights_path}' is not loaded because load_weights is false; "

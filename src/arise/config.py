@@ -81,7 +81,8 @@ class RunConfig(BaseModel):
                                      "2016) instead of uniform sampling.")
     per_alpha: float = Field(0.6, ge=0, le=1, description="PER: how much prioritisation (0: uniform).")
     per_beta: float = Field(0.4, ge=0, le=1, description="PER: importance-weight exponent at the start, "
-                            "annealed linearly to 1 over the run.")
+                            "annealed linearly to 1 over the run (its epochs x steps: a resume "
+                            "that changes epochs re-times the rest of the anneal).")
     per_epsilon: float = Field(1e-6, gt=0, description="PER: added to |TD error| so no priority is 0.")
     n_step: int = Field(1, ge=1, le=100, description="n-step returns: each update target sums up to n "
                         "discounted rewards before it bootstraps (1: the papers' one-step target).")

@@ -35,5 +35,8 @@ def keep_tensors_on_the_heap() -> bool:
 def configure(threads: int) -> None:
     """Called once per run (training, or acting from a checkpoint), before the networks work."""
     keep_tensors_on_the_heap()
+    # Subnormal floats (below ~1.2e-38) are flushed to zero: a trained SAC humanoid's Adam moments hold
+    # thousands of them, and each costs the CPU ~100 cycles (its update: 9.71 -> 8.84 ms, docs/results.md).
+    torch.set_flush_denormal(True)
     if threads:
         torch.set_num_threads(threads)

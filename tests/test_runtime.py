@@ -1,0 +1,17 @@
+"""Process settings of runtime.configure, which every training and acting command calls."""
+
+import torch
+
+from arise.runtime import configure
+
+
+def test_configure_flushes_subnormal_floats_and_sets_the_threads() -> None:
+    threads = torch.get_num_threads()
+    try:
+        configure(1)
+        assert torch.get_num_threads() == 1
+        subnormal = torch.tensor([1e-39])  # below float32's smallest normal, ~1.18e-38
+        assert (subnormal * 1.0).item() == 0.0  # flushed: no ~100-cycle slow path per value
+        assert (torch.tensor([1e-30]) * 1.0).item() > 0  # normal numbers untouched
+    finally:
+        torch.set_num_threads(threads)

@@ -247,3 +247,18 @@ def test_a_path_that_cannot_be_written_is_one_line_not_a_traceback(tmp_path, cap
     assert code == EXIT_USER_ERROR
     err = capsys.readouterr().err
     assert f"cannot use '{blocker / 'inside'}" in err and "Traceback" not in err
+
+
+def test_output_piped_into_a_reader_that_stops_early_is_not_a_traceback() -> None:
+    import subprocess
+    import sys
+
+    reader = subprocess.Popen([sys.executable, "-c", "pass"], stdin=subprocess.PIPE)  # gone before arise writes
+    reader.wait(timeout=30)
+    try:
+        command = "import sys; from arise.cli import main; sys.exit(main(['envs']))"
+        arise = subprocess.run([sys.executable, "-c", command], stdout=reader.stdin, stderr=subprocess.PIPE, text=True,
+                               timeout=120)
+    finally:
+        reader.stdin.close()
+    assert arise.returncode == 0 and "Traceback" not in arise.stderr and "BrokenPipe" not in arise.stderr

@@ -6,6 +6,7 @@ User errors (AriseError) print one line and exit with code 2; `--debug` shows th
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -310,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"arise: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except BrokenPipeError:  # the reader went away (`arise status RUN | head -3`): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        return 0
     except OSError as error:  # a path that cannot be read or written: the user's to fix, not a bug
         if args.debug or error.filename is None:
             raise

@@ -254,6 +254,11 @@ def read_json(path: str | Path) -> dict[str, Any]:
     return values
 
 
+def is_whole_number(value: Any) -> bool:
+    """An int read from JSON or a checkpoint, and not a bool (which Python counts as an int)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def check_plain_name(name: Any, source: str) -> str:
     """A study's or search's name becomes a directory under runs/: it must stay there."""
     if not isinstance(name, str) or not name or "/" in name or "\\" in name or name in (".", ".."):

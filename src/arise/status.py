@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from arise import checkpoint
+from arise.config import is_whole_number
 from arise.errors import AriseError
 from arise.log import read_csv, read_run_config
 
@@ -83,7 +84,7 @@ def _checkpoint_line(run_dir: Path) -> str | None:
     # mmap: old checkpoints may hold gigabytes of memory inline
     saved = checkpoint.load(latest, mmap=True, needs=("step",))
     step = saved["step"]
-    if not isinstance(step, int) or isinstance(step, bool):
+    if not is_whole_number(step):
         raise AriseError(f"checkpoint '{latest}' has no whole step count (got {step!r}): it is damaged; "
                          "use another checkpoint or retrain")
     text = f"  checkpoint: {checkpoint.LATEST} at {step:,} steps, written {_age(latest)}"

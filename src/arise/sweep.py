@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from arise import checkpoint
-from arise.config import RunConfig, check_plain_name, read_json, validate
+from arise.config import RunConfig, check_plain_name, is_whole_number, read_json, validate
 from arise.errors import CheckpointError, ConfigError, DivergedError
 
 if TYPE_CHECKING:
@@ -63,10 +63,9 @@ def load_study(path: str | Path) -> Study:
         raise ConfigError(f"{path}: a study needs 'name' and 'base' (a preset or config file)")
     check_plain_name(spec["name"], str(path))
     seeds = spec.get("seeds", [0])
-    if isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1:
+    if is_whole_number(seeds) and seeds >= 1:
         seeds = list(range(seeds))
-    if not isinstance(seeds, list) or not seeds or not all(isinstance(v, int) and not isinstance(v, bool)
-                                                           and v >= 0 for v in seeds):
+    if not isinstance(seeds, list) or not seeds or not all(is_whole_number(v) and v >= 0 for v in seeds):
         raise ConfigError(f"{path}: seeds must be a count >= 1 or a non-empty list of seeds >= 0 "
                           f"(got {spec.get('seeds')!r})")
     grid: dict[str, list[Any]] = spec.get("grid", {})

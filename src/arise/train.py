@@ -24,7 +24,7 @@ from arise import checkpoint
 from arise.algos import Algorithm, make_algorithm
 from arise.bodies import EpisodeTracker, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer
-from arise.config import RunConfig, dump, validate
+from arise.config import RunConfig, dump, is_whole_number, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
 from arise.errors import CheckpointError, ConfigError, DivergedError, SimulatorError
 from arise.evaluate import Evaluation, evaluate
@@ -432,7 +432,7 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None,
         raise ConfigError(f"--resume cannot change {', '.join(sorted(changed))}: only "
                           f"{', '.join(sorted(RESUMABLE_CHANGES))}; start a new run instead")
     done = payload["epoch"]
-    if not isinstance(done, int) or isinstance(done, bool) or done < 0:
+    if not is_whole_number(done) or done < 0:
         raise CheckpointError(f"the checkpoint of {run_dir} has no whole epoch count (got {done!r}): it is damaged; "
                               "use another checkpoint")
     if config.epochs <= done:

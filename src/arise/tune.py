@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from arise.config import RunConfig, check_plain_name, dump, read_json, validate
+from arise.config import RunConfig, check_plain_name, dump, is_whole_number, read_json, validate
 from arise.errors import AriseError, ConfigError
 from arise.evaluate import Evaluation
 
@@ -48,7 +48,7 @@ class Dimension:
     @property
     def integer(self) -> bool:
         bounds = [self.low, self.high] + ([self.step] if self.step is not None else [])
-        return all(isinstance(v, int) and not isinstance(v, bool) for v in bounds)
+        return all(is_whole_number(v) for v in bounds)
 
     def decode(self, param: Any) -> Any:
         """The config value of an Optuna parameter: choices travel as JSON text (Optuna stores scalars)."""
@@ -126,7 +126,7 @@ def load_search(path: str | Path) -> Search:
                           '"space": {"tau": {"low": 0.001, "high": 0.1, "log": true}}')
     for key, minimum in (("trials", 1), ("seed", 0)):
         value = spec.get(key, minimum)
-        if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        if not is_whole_number(value) or value < minimum:
             raise ConfigError(f"{path}: {key} must be a whole number >= {minimum} (got {value!r})")
     objective = spec.get("objective", "mean")
     if objective not in OBJECTIVES:

@@ -7,7 +7,8 @@ env-only cost, and how close the loop comes to their sum (target: within 15%). L
 each update: its matrix-product FLOPs (counted by torch's FlopCounterMode on arise's own update) at
 this core's measured matmul throughput for the case's sizes and precision, as in
 shared/tools/roofline.py; "best ratio" is the most any implementation could reach against SB3 here
-(SB3's step time over floor + env step). Needs the bench extra: pip install -e '.[bench]'.
+(SB3's step time over floor + env step). A second table splits the loop's step into the update, the
+env step and the action as timed inside it, beside their bare costs. Needs the bench extra: pip install -e '.[bench]'.
 
     python benchmarks/throughput.py [--steps 1000] [--cases ddpg-report td3 sac]
 
@@ -20,8 +21,10 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 from tempfile import TemporaryDirectory
+from typing import Any
 
 import numpy as np
 import torch
@@ -43,12 +46,48 @@ def bench_config(case: str, steps: int) -> RunConfig:
                          "buffer_size=100000", *overrides])
 
 
-def arise_sps(config: RunConfig) -> tuple[float, Trainer]:
-    """Steps/s of the second epoch: the first is the random warm-up."""
+class InLoopClock:
+    """Milliseconds spent in the update, the policy's action and the env step inside the training
+    loop, timed steps only: beside the bare costs they show how much the two share of one core's
+    caches costs each (the simulator evicts the networks and the update evicts the simulator)."""
+
+    def __init__(self, trainer: Trainer, warm_up: int) -> None:
+        self.trainer, self.warm_up = trainer, warm_up
+        self.seconds = {"update": 0.0, "act": 0.0, "env": 0.0}
+        self.calls = dict.fromkeys(self.seconds, 0)
+        agent, env = trainer.agent, trainer.env
+        agent.update = self.timed("update", agent.update)
+        agent.act = self.timed("act", agent.act)
+        env.step = self.timed("env", env.step)
+
+    def timed(self, part: str, call: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            start = time.perf_counter()
+            result = call(*args, **kwargs)
+            # neither the random warm-up's steps nor the final evaluation's actions are the loop's
+            if self.trainer.step >= self.warm_up and kwargs.get("explore", True):
+                self.seconds[part] += time.perf_counter() - start
+                self.calls[part] += 1
+            return result
+        return wrapper
+
+    def ms(self) -> dict[str, float]:
+        return {part: self.seconds[part] / max(self.calls[part], 1) * 1e3 for part in self.seconds}
+
+    def remove(self) -> None:
+        for owner in (self.trainer.agent, self.trainer.env):
+            for name in ("update", "act", "step"):
+                owner.__dict__.pop(name, None)
+
+
+def arise_sps(config: RunConfig) -> tuple[float, Trainer, dict[str, float]]:
+    """Steps/s of the second epoch (the first is the random warm-up), and its in-loop costs."""
     with TemporaryDirectory() as runs:
         trainer = Trainer(config, Path(runs) / "bench")
+        clock = InLoopClock(trainer, config.warm_up)
         result = trainer.run()
-    return result.history[1]["time/sps"], trainer
+    clock.remove()
+    return result.history[1]["time/sps"], trainer, clock.ms()
 
 
 def bare_costs(trainer: Trainer, config: RunConfig, repeats: int = 200) -> tuple[float, float]:
@@ -140,15 +179,16 @@ def main() -> None:
     parser.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = []
+    rows, loops = [], []
     for case in args.cases:
         config = bench_config(case, args.steps)
-        ours, trainer = arise_sps(config)
+        ours, trainer, in_loop = arise_sps(config)
         update_ms, env_ms = bare_costs(trainer, config)
         floor_ms = update_flops(trainer, config) / matmul_flops_per_s(config) * 1e3
         peer = sb3_sps(case, config)
         loop_ms = 1e3 / ours
         rows.append((case, config.env, ours, peer, update_ms, env_ms, loop_ms, floor_ms))
+        loops.append((case, loop_ms, in_loop, update_ms, env_ms))
         print(f"  {case}: arise {ours:.0f} steps/s, SB3 {peer:.0f} steps/s", flush=True)
     print(f"\n{'case':12} {'env':16} {'arise sps':>9} {'SB3 sps':>8} {'ratio':>6} {'update ms':>9} {'env ms':>7} "
           f"{'loop ms':>8} {'loop/(update+env)':>18} {'floor ms':>8} {'update/floor':>12} {'best ratio':>10}")
@@ -157,6 +197,12 @@ def main() -> None:
               f"{loop_ms:8.2f} {loop_ms / (update_ms + env_ms):17.2f}x {floor_ms:8.2f} {update_ms / floor_ms:11.1f}x "
               f"{1e3 / peer / (floor_ms + env_ms):9.1f}x")
     print("targets: ratio >= 2.5x; loop within 15% of update + env (<= 1.15x). One torch thread each.")
+    print(f"\ninside the loop (ms per step; bare costs in brackets)\n{'case':12} {'update':>14} {'env step':>14} "
+          f"{'act':>7} {'the rest':>8} {'loop':>7}")
+    for case, loop_ms, part, update_ms, env_ms in loops:
+        rest = loop_ms - part["update"] - part["env"] - part["act"]
+        print(f"{case:12} {part['update']:6.2f} ({update_ms:5.2f}) {part['env']:6.2f} ({env_ms:5.2f}) "
+              f"{part['act']:7.2f} {rest:8.2f} {loop_ms:7.2f}")
 
 
 if __name__ == "__main__":

@@ -15,9 +15,11 @@ BASE = {"env": "pendulum", "steps": 100, "warm_up": 150, "random_warm_up": True,
         "eval_episodes": 1, "checkpoint_interval": 2, "plot": "none", "seed": 11, "save_buffer": True}
 
 
-@pytest.mark.parametrize(("batch_norm", "n_step"), [(False, 1), (True, 1), (False, 3)])  # by hand, autograd
-def test_resumed_run_equals_uninterrupted_run(tmp_path, batch_norm: bool, n_step: int) -> None:
-    values = {**BASE, "actor_batch_norm": batch_norm, "critic_batch_norm": batch_norm, "n_step": n_step}
+@pytest.mark.parametrize(("batch_norm", "n_step", "normalise"), [(False, 1, False), (True, 1, False), (False, 3, False),
+                                                                (False, 1, True)])  # by hand, autograd
+def test_resumed_run_equals_uninterrupted_run(tmp_path, batch_norm: bool, n_step: int, normalise: bool) -> None:
+    values = {**BASE, "actor_batch_norm": batch_norm, "critic_batch_norm": batch_norm, "n_step": n_step,
+              "obs_normalization": normalise}
     whole = train(validate({**values, "epochs": 6}), tmp_path, "whole")
     train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
     resumed = resume(tmp_path / "split", ["epochs=6"])
@@ -198,8 +200,21 @@ def test_resume_spots_a_checkpoint_of_another_run(tmp_path, capsys) -> None:
     train(validate({**BASE, "epochs": 1}), tmp_path, "r")
     config = tmp_path / "r" / "config.json"
     config.write_text(config.read_text().replace('"env": "pendulum"', '"env": "inverted-pendulum"'))
-    assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
-    assert "was trained with another env or algorithm than its config.json says" in capsys.readouterr().err
+    for also in ([], ["--set", "tau=0.5"]):  # an unrelated override changes nothing in that diagnosis
+        assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2", *also]) == EXIT_USER_ERROR
+        assert "was trained with another env or algorithm than its config.json says" in capsys.readouterr().err
+
+
+def test_a_run_started_from_weights_resumes_after_their_file_is_gone(tmp_path) -> None:
+    import shutil
+
+    train(validate({**BASE, "epochs": 1}), tmp_path, "source")
+    source = tmp_path / "source" / "checkpoints" / "latest.pt"
+    warm = {**BASE, "epochs": 1, "load_weights": True, "weights_path": str(source)}
+    train(validate(warm), tmp_path, "warm")
+    shutil.rmtree(tmp_path / "source")
+    resumed = resume(tmp_path / "warm", ["epochs=2"])  # its own checkpoint holds the weights
+    assert resumed.history[-1]["step"] == 2 * BASE["steps"]
 
 
 def test_a_checkpoint_without_a_whole_epoch_count_is_refused(tmp_path, capsys) -> None:

@@ -119,7 +119,8 @@ class Trainer:
     """Holds one run's pieces; `run()` executes it. Built fully (and so validated) before any
     file is written."""
 
-    def __init__(self, config: RunConfig, run_dir: Path, on_evaluation: EvaluationCallback | None = None) -> None:
+    def __init__(self, config: RunConfig, run_dir: Path, on_evaluation: EvaluationCallback | None = None,
+                 resuming: bool = False) -> None:
         self.config = config
         self.on_evaluation = on_evaluation
         self.device = check_device(config)
@@ -130,7 +131,7 @@ class Trainer:
         self.obs_dim, self.act_dim = space_dims(self.env)
         self.agent = make_algorithm(config.model_copy(update={"device": self.device}), self.obs_dim,
                                     self.act_dim, config.seed)
-        if config.load_weights:
+        if config.load_weights and not resuming:  # a resume's own checkpoint replaces them: their file may be gone
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
         self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
         self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
@@ -291,7 +292,7 @@ class Trainer:
             self.memory.mark_episode_end()  # with reset: false the memory may end inside that episode
             rng_state, seed = self.episode_start
             self.env.unwrapped.np_random.bit_generator.state = rng_state
-            self._begin_episode(start_epoch, seed=seed)
+            self._begin_episode(start_epoch, seed=seed, observe=False)  # its observation is in the statistics
         else:
             self._begin_episode(start_epoch, seed=c.seed)
         progress = tqdm(total=c.total_steps, initial=self.step, unit="step", disable=None, dynamic_ncols=True)
@@ -373,7 +374,7 @@ class Trainer:
                 self.on_evaluation(self.step, self.result.evaluations[-1][1])
         progress.close()
 
-    def _begin_episode(self, epoch: int, seed: int | None = None) -> None:
+    def _begin_episode(self, epoch: int, seed: int | None = None, observe: bool = True) -> None:
         while True:
             # Remembered so that a resumed run can replay this very reset (with reset: true checkpoints fall
             # between episodes; with reset: false the resumed run plays the checkpoint's episode again).
@@ -383,7 +384,7 @@ class Trainer:
                 break
             self._on_nonfinite(f"{field} on reset", epoch)  # counted like a step's; reset again
             seed = None
-        if self.observe is not None:
+        if self.observe is not None and observe:
             self.observe(self.obs)
         self.agent.reset_noise()
         self.episode_return, self.episode_length = 0.0, 0
@@ -471,7 +472,7 @@ def _resume(run_dir: Path, config_path: Path, overrides: list[str] | None,
     payload = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
     saved = validate(payload["config"], source=f"config stored in {run_dir}")
     changed = {k for k in set(RunConfig.model_fields) - RESUMABLE_CHANGES if getattr(config, k) != getattr(saved, k)}
-    if changed & {"algorithm", "env"} and not overrides_touch(overrides, changed):
+    if changed & {"algorithm", "env"} and not overrides_touch(overrides, changed & {"algorithm", "env"}):
         raise CheckpointError(f"the checkpoint of {run_dir} was trained with another env or algorithm than its "
                               "config.json says: it is not this run's checkpoint (or config.json was edited)")
     if edited := {key for key in changed if not overrides_touch(overrides, {key})}:
@@ -490,7 +491,7 @@ def _resume(run_dir: Path, config_path: Path, overrides: list[str] | None,
     if config.epochs <= done:
         raise ConfigError(f"{run_dir} has trained {done} epochs (its checkpoint's); give --set epochs=N with "
                           f"N > {done} to train on")
-    trainer = Trainer(config, run_dir, on_evaluation)
+    trainer = Trainer(config, run_dir, on_evaluation, resuming=True)
     return trainer.run(resume=payload)
 
 

@@ -91,7 +91,20 @@ def test_the_stop_message_fix_resumes_the_run_with_more_tolerance(tmp_path) -> N
         Trainer(validate({**TINY, "max_nonfinite": 2}), run_dir).run()
     result = resume(run_dir, ["max_nonfinite=14"])  # what the message says to run
     assert result.history[-1]["step"] == TINY["epochs"] * TINY["steps"]  # to the end, the stopped epoch finished
-    assert read_csv(run_dir / "metrics.csv")["step"] == [100, 200, 300]
+    metrics = read_csv(run_dir / "metrics.csv")
+    assert metrics["step"] == [100, 200, 300]
+    # every fault of the run is in its rows, the three before the stop too: one each 40 env steps, the env
+    # made anew (its count from 0) at the resume from step 120
+    assert metrics["rollout/nonfinite"] == [2, 3, 2]
+
+
+def test_max_nonfinite_holds_for_the_whole_run_across_resumes(tmp_path) -> None:
+    run_dir = tmp_path / "run"
+    with pytest.raises(SimulatorError, match="3 times"):
+        Trainer(validate({**TINY, "max_nonfinite": 2}), run_dir).run()
+    # the resumed process meets 4 more (one each 40 of its 180 steps): the run's fifth stops it
+    with pytest.raises(SimulatorError, match=r"5 times \(last: .* at step 200\)"):
+        resume(run_dir, ["max_nonfinite=4"])
 
 
 def poison_after_first_evaluation(config: dict, run_dir, network: str) -> Trainer:
@@ -193,3 +206,13 @@ def test_an_evaluation_episode_that_is_not_finite_stops_with_the_simulator_named
             evaluate(agent, env, 1, seed=0)
     finally:
         env.close()
+
+
+def test_a_stop_at_an_epoch_end_reset_resumes_with_no_rate_for_the_empty_epoch(tmp_path) -> None:
+    run_dir = tmp_path / "run"  # the second reset, the one ending epoch 0, is the bad one: its steps were all run
+    with pytest.raises(SimulatorError, match="on reset at step 100"):
+        Trainer(validate({**TINY, "env": RESET_IDS[2], "max_nonfinite": 0}), run_dir).run()
+    resume(run_dir, ["max_nonfinite=10"])
+    metrics = read_csv(run_dir / "metrics.csv")
+    assert metrics["step"] == [100, 200, 300]
+    assert np.isnan(metrics["time/sps"][0]) and all(rate > 0 for rate in metrics["time/sps"][1:])

@@ -207,9 +207,12 @@ class Trainer:
             "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "agent": agent_state, "epoch": epoch, "step": self.step, "episodes": self.episodes,
             "progress": {"best_eval": self.best_eval, "recent_returns": list(self.recent_returns),
-                         "elapsed_s": self.elapsed_before + time.perf_counter() - self.started},
+                         "elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
+                         "nonfinite": self.guard.count, "nonfinite_logged": self.nonfinite_logged},
             "rng": {"torch": torch.get_rng_state(), "action_space": self.env.action_space.np_random.bit_generator.state,
-                    "episode_start": self.episode_start},
+                    "episode_start": self.episode_start,
+                    # SAC's sampling and TD3's target noise draw from the GPU's generator on a GPU
+                    **({"cuda": torch.cuda.get_rng_state()} if self.device.startswith("cuda") else {})},
         }
 
     def restore(self, payload: dict[str, Any]) -> int:
@@ -221,7 +224,12 @@ class Trainer:
         self.best_eval = progress["best_eval"]
         self.recent_returns.extend(progress["recent_returns"])
         self.elapsed_before = progress["elapsed_s"]
+        # max_nonfinite holds for the whole run (checkpoints before these counts were saved: from zero)
+        self.guard.count = progress.get("nonfinite", 0)
+        self.nonfinite_logged = progress.get("nonfinite_logged", 0)
         torch.set_rng_state(payload["rng"]["torch"])
+        if "cuda" in payload["rng"] and self.device.startswith("cuda"):
+            torch.cuda.set_rng_state(payload["rng"]["cuda"])
         self.env.action_space.np_random.bit_generator.state = payload["rng"]["action_space"]
         self.episode_start = payload["rng"]["episode_start"]
         memory = self.saved_memory(payload)
@@ -350,7 +358,8 @@ class Trainer:
             row: dict[str, Any] = {
                 "epoch": epoch, "step": self.step,
                 "time/elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
-                "time/sps": epoch_steps / elapsed if elapsed > 0 else float("nan"),
+                # an epoch of no steps (its steps were all run before a stop) has no rate
+                "time/sps": epoch_steps / elapsed if elapsed > 0 and epoch_steps else float("nan"),
                 "rollout/epoch_reward": epoch_reward, "rollout/reward_per_action": epoch_reward / max(epoch_steps, 1),
                 "rollout/episodes": len(finished), "rollout/nonfinite": self.guard.count - self.nonfinite_logged,
                 "rollout/average_reward": float(np.mean(self.recent_returns)) if self.recent_returns else float("nan"),

@@ -50,6 +50,14 @@ def test_bad_studies_fail_before_running(tmp_path) -> None:
         load_study(write_study(tmp_path, grid=[{"tau": [0.1]}]))
     with pytest.raises(ConfigError, match="name must be a plain directory name"):
         load_study(write_study(tmp_path, name="../../elsewhere"))
+    for base in (5, None, ""):
+        with pytest.raises(ConfigError, match="'base' must name a preset or config file"):
+            load_study(write_study(tmp_path, base=base))
+    with pytest.raises(ConfigError, match="unknown environment 'pendulun'; did you mean 'pendulum'"):
+        load_study(write_study(tmp_path, grid={"env": ["pendulum", "pendulun"]}))
+    for grid in ({"tau": [0.1, 0.1]}, {"epochs": [2, 2.0]}):
+        with pytest.raises(ConfigError, match=r"the grid gives the same run more than once \(.*seed=0\); give each"):
+            load_study(write_study(tmp_path, grid=grid))
 
 
 def test_sweep_runs_summarises_and_resumes_an_interrupted_sweep(tmp_path) -> None:
@@ -72,6 +80,21 @@ def test_sweep_runs_summarises_and_resumes_an_interrupted_sweep(tmp_path) -> Non
     assert outcomes[longer.runs[0].name] == "resumed"  # checkpoint at epoch 2 of 3: continued
     assert read_csv(sweep / longer.runs[0].name / "metrics.csv")["step"] == [50, 100, 150]
     assert set(run_sweep(longer, sweep, workers=1).values()) == {"skipped"}
+
+
+def test_a_study_whose_settings_changed_is_refused_before_its_old_runs_are_filed_under_them(tmp_path) -> None:
+    sweep = tmp_path / "sweep"
+    run_sweep(load_study(write_study(tmp_path, seeds=1, set={**TINY, "tau": 0.01})), sweep, workers=1)
+    run_dir = sweep / "base,seed=0"
+    metrics = (run_dir / "metrics.csv").read_text()
+    edited = load_study(write_study(tmp_path, seeds=1, set={**TINY, "tau": 0.5, "epochs": 3}))
+    with pytest.raises(ConfigError, match=r"'.*base,seed=0' was trained with tau=0.01, not what the study gives it "
+                       "now: the study changed; move that directory away"):
+        run_sweep(edited, sweep, workers=1)
+    assert (run_dir / "metrics.csv").read_text() == metrics
+    # a longer study of the same settings is no change: its run goes on
+    longer = load_study(write_study(tmp_path, seeds=1, set={**TINY, "tau": 0.01, "epochs": 3}))
+    assert run_sweep(longer, sweep, workers=1) == {"base,seed=0": "resumed"}
 
 
 def test_a_run_with_a_corrupt_checkpoint_stops_the_sweep_and_keeps_its_data(tmp_path) -> None:

@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 from arise import checkpoint, runlock
 from arise.config import RunConfig, check_plain_name, is_whole_number, read_json, validate
-from arise.errors import CheckpointError, ConfigError, DivergedError, RunBusyError
+from arise.envs import resolve
+from arise.errors import CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
 
 if TYPE_CHECKING:
     from arise.train import EvaluationCallback
@@ -62,6 +63,9 @@ def load_study(path: str | Path) -> Study:
     if "name" not in spec or "base" not in spec:
         raise ConfigError(f"{path}: a study needs 'name' and 'base' (a preset or config file)")
     check_plain_name(spec["name"], str(path))
+    if not isinstance(spec["base"], str) or not spec["base"].strip():
+        raise ConfigError(f"{path}: 'base' must name a preset or config file, e.g. \"ddpg/pendulum\" "
+                          f"(got {spec['base']!r})")
     seeds = spec.get("seeds", [0])
     if is_whole_number(seeds) and seeds >= 1:
         seeds = list(range(seeds))
@@ -86,6 +90,15 @@ def load_study(path: str | Path) -> Study:
         for seed in seeds:
             name = f"{group},seed={seed}"
             runs.append(Run(name, group, validate({**base, **overrides, "seed": seed}, source=f"{path} run {name}")))
+    for env in {run.config.env for run in runs}:  # a misspelt env would stop the sweep after the runs before it
+        try:
+            resolve(env)
+        except EnvError as error:
+            raise ConfigError(f"{path}: {error}") from None
+    twice = [run.name for i, run in enumerate(runs) if any(run.config == other.config for other in runs[:i])]
+    if twice:  # one directory for two runs, and every summary and band counting it twice
+        raise ConfigError(f"{path}: the grid gives the same run more than once ({', '.join(twice[:3])}); "
+                          "give each value once")
     return Study(spec["name"], runs)
 
 
@@ -93,9 +106,12 @@ def status(run_dir: Path, config: RunConfig) -> str:
     """'done', 'diverged' (stopped for good: a resume would diverge again, bit for bit), 'partial' (has
     a checkpoint to resume from) or 'new' (none: whatever the directory holds is set aside). An
     unreadable checkpoint stops the sweep: that run's data is left where it is."""
+    has_checkpoint = (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).is_file()
+    if (run_dir / DIVERGED).is_file() or has_checkpoint:  # a result: of this study's configuration?
+        _refuse_other_config(run_dir, config)
     if (run_dir / DIVERGED).is_file():
         return "diverged"
-    if not (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).is_file():
+    if not has_checkpoint:
         return "new"
     try:
         saved = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
@@ -103,6 +119,23 @@ def status(run_dir: Path, config: RunConfig) -> str:
         raise CheckpointError(f"{error} (sweep run '{run_dir}' was left as it is: move it away to train "
                               "it again)") from None
     return "done" if saved["epoch"] >= config.epochs else "partial"
+
+
+def _refuse_other_config(run_dir: Path, config: RunConfig) -> None:
+    """A ConfigError where the run directory was trained with other learning settings than the study
+    gives it now (the study was edited): its results would be filed under settings they never had."""
+    from arise.train import RESUMABLE_CHANGES
+
+    try:
+        trained = validate(read_json(run_dir / "config.json"), source=f"{run_dir}/config.json")
+    except ConfigError:
+        return  # no readable config: the checkpoint's own checks judge the directory
+    differ = sorted(key for key in set(RunConfig.model_fields) - RESUMABLE_CHANGES
+                    if getattr(trained, key) != getattr(config, key))
+    if differ:
+        shown = ", ".join(f"{key}={getattr(trained, key)!r}" for key in differ[:3])
+        raise ConfigError(f"sweep run '{run_dir}' was trained with {shown}, not what the study gives it now: "
+                          "the study changed; move that directory away, or give the study another name")
 
 
 def set_aside(run_dir: Path) -> Path:

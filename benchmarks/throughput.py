@@ -54,11 +54,11 @@ class InLoopClock:
     def __init__(self, trainer: Trainer, warm_up: int) -> None:
         self.trainer, self.warm_up = trainer, warm_up
         self.seconds = {"update": 0.0, "act": 0.0, "env": 0.0}
-        self.calls = dict.fromkeys(self.seconds, 0)
-        agent, env = trainer.agent, trainer.env
-        agent.update = self.timed("update", agent.update)
+        agent, env, memory = trainer.agent, trainer.env, trainer.memory
+        # as the bare costs count them: the update with its batch's sampling, the env step with its resets
+        agent.update, memory.samples = self.timed("update", agent.update), self.timed("update", memory.samples)
+        env.step, env.reset = self.timed("env", env.step), self.timed("env", env.reset)
         agent.act = self.timed("act", agent.act)
-        env.step = self.timed("env", env.step)
 
     def timed(self, part: str, call: Callable[..., Any]) -> Callable[..., Any]:
         def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -67,16 +67,16 @@ class InLoopClock:
             # neither the random warm-up's steps nor the final evaluation's actions are the loop's
             if self.trainer.step >= self.warm_up and kwargs.get("explore", True):
                 self.seconds[part] += time.perf_counter() - start
-                self.calls[part] += 1
             return result
         return wrapper
 
-    def ms(self) -> dict[str, float]:
-        return {part: self.seconds[part] / max(self.calls[part], 1) * 1e3 for part in self.seconds}
+    def ms(self, steps: int) -> dict[str, float]:
+        """Per timed step of the loop."""
+        return {part: seconds / steps * 1e3 for part, seconds in self.seconds.items()}
 
     def remove(self) -> None:
-        for owner in (self.trainer.agent, self.trainer.env):
-            for name in ("update", "act", "step"):
+        for owner in (self.trainer.agent, self.trainer.env, self.trainer.memory):
+            for name in ("update", "act", "step", "reset", "samples"):
                 owner.__dict__.pop(name, None)
 
 
@@ -87,7 +87,7 @@ def arise_sps(config: RunConfig) -> tuple[float, Trainer, dict[str, float]]:
         clock = InLoopClock(trainer, config.warm_up)
         result = trainer.run()
     clock.remove()
-    return result.history[1]["time/sps"], trainer, clock.ms()
+    return result.history[1]["time/sps"], trainer, clock.ms(config.steps)
 
 
 def bare_costs(trainer: Trainer, config: RunConfig, repeats: int = 200) -> tuple[float, float]:

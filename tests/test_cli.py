@@ -223,6 +223,13 @@ def test_numbers_that_cannot_work_are_refused_before_anything_runs(args, message
     assert message in err and "Traceback" not in err and err.count("\n") == 1  # no usage block before it
 
 
+@pytest.mark.parametrize("extra", [["--name", "other"], ["--runs-dir", "elsewhere"], ["CONFIG.json"]])
+def test_a_resume_refuses_options_it_would_ignore(extra, tmp_path, capsys) -> None:
+    assert main(["train", "--resume", str(tmp_path / "run"), *extra]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert ("drop --name and --runs-dir" in err or "drop CONFIG" in err) and err.count("\n") == 1
+
+
 def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, capsys) -> None:
     from arise.config import validate
     from arise.train import train

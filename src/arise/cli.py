@@ -14,6 +14,7 @@ from typing import NoReturn
 from arise.errors import AriseError
 
 EXIT_USER_ERROR = 2
+RUNS_DIR = "runs"  # where `arise train` puts run directories unless told
 
 
 def positive_int(text: str) -> int:
@@ -51,9 +52,11 @@ def _train(args: argparse.Namespace) -> None:
     if args.resume:
         if args.config:
             raise AriseError("--resume takes its config from the run directory: drop CONFIG")
+        if args.name or args.runs_dir:  # a resume writes where the run already is
+            raise AriseError("--resume continues the run in its own directory: drop --name and --runs-dir")
         result = resume(Path(args.resume), args.set)
     else:
-        result = train(cfg.load(args.config, args.set), Path(args.runs_dir), args.name)
+        result = train(cfg.load(args.config, args.set), Path(args.runs_dir or RUNS_DIR), args.name)
     final = result.evaluations[-1][1] if result.evaluations else None
     print(f"run saved in {result.run_dir}" + (f"; final {final.summary()}" if final else ""))
 
@@ -221,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a config key, e.g. --set tau=0.005 (repeatable; values are JSON)")
     train.add_argument("--name", type=given, help="run directory name (default: env-algo-seed-time)")
-    train.add_argument("--runs-dir", type=given, default="runs", help="where run directories go (default: runs)")
+    train.add_argument("--runs-dir", type=given, help=f"where run directories go (default: {RUNS_DIR})")
     train.add_argument("--help-config", action="store_true", help="list every config key and exit")
     train.add_argument("--resume", type=given, metavar="RUN_DIR", help="continue a run from its latest checkpoint "
                        "(--set may change epochs, logging and checkpointing, not learning)")

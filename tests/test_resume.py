@@ -311,3 +311,24 @@ def test_a_new_run_rechecks_its_directory_once_it_holds_the_lock(tmp_path, monke
     with pytest.raises(ConfigError, match="already exists and is not empty"):
         train(validate({**BASE, "epochs": 1}), tmp_path, "r")
     assert (tmp_path / "r" / "metrics.csv").read_text() == "epoch,step\n0,100\n"
+
+
+def test_a_memory_file_too_big_for_this_machine_stops_the_resume_with_the_fix(tmp_path, monkeypatch) -> None:
+    from arise import checkpoint
+    from arise.errors import CheckpointError
+
+    train(validate({**BASE, "epochs": 2}), tmp_path, "r")
+    metrics = (tmp_path / "r" / "metrics.csv").read_bytes()
+    real_load = checkpoint.load
+
+    def out_of_memory_on_the_memory(path, *args, **kwargs):
+        if str(path).endswith(checkpoint.MEMORY):
+            raise MemoryError
+        return real_load(path, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoint, "load", out_of_memory_on_the_memory)
+    with pytest.raises(CheckpointError, match=r"memory.pt' \(0\.\d\d GB\) does not fit in this machine's free "
+                       "memory: free some and resume again, or move the file away"):
+        resume(tmp_path / "r", ["epochs=4"])
+    assert (tmp_path / "r" / "metrics.csv").read_bytes() == metrics  # nothing of the run changed
+    assert (tmp_path / "r" / "checkpoints" / "memory.pt").is_file()

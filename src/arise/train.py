@@ -260,6 +260,10 @@ class Trainer:
         except CheckpointError:  # the networks are fine: go on without the memory
             print(f"the replay memory '{path}' is unreadable: not used")
             return None
+        except MemoryError:  # the file is fine: going on without it would cost the learning (see resume_refill)
+            raise CheckpointError(f"the replay memory '{path}' ({path.stat().st_size / 1e9:.2f} GB) does not fit in "
+                                  "this machine's free memory: free some and resume again, or move the file away "
+                                  "to resume without it") from None
         if saved.get("step") != payload["memory_step"] or not isinstance(saved.get("memory"), dict):
             print(f"the replay memory '{path}' is from step {saved.get('step')}, the checkpoint from step "
                   f"{payload['memory_step']}: not used")

@@ -49,6 +49,7 @@ def test_unknown_key_names_the_closest_valid_one() -> None:
     ({"noise_type": "pink"}, "noise_type: Input should be 'ou' or 'gaussian'"),
     ({"precision": "bf16"}, "precision bf16 is implemented for td3 and sac"),  # the default algorithm is ddpg
     ({"precision": "fp16"}, "precision: Input should be 'fp32' or 'bf16'"),
+    ({"obs_normalization": True, "state_range": 10}, "obs_normalization and state_range both rescale observations"),
     ({"batch_size": 1}, "batch norm needs batch_size >= 2"),  # ddpg's default nets have batch norm
     ({"sigma": float("inf")}, "sigma: Input should be a finite number"),
     ({"target_entropy": float("nan")}, "target_entropy: Input should be a finite number"),

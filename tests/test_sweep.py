@@ -167,6 +167,37 @@ def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys
     assert load_groups([tmp_path / "s0", tmp_path / "s1"], seeds_of="x")["x"].returns.shape == (2, 2)
 
 
+def test_plot_refuses_what_it_would_pool_or_overwrite_unasked(tmp_path, capsys, monkeypatch) -> None:
+    from arise.config import load
+    from arise.train import train
+
+    def run(root, name: str, *overrides: str) -> str:
+        settings = [f"{k}={json.dumps(v)}" for k, v in TINY.items()] + list(overrides)
+        train(load("ddpg/pendulum", settings), root, name)
+        return str(root / name)
+
+    first, same_name = run(tmp_path, "p"), run(tmp_path / "elsewhere", "p", "seed=1")
+    assert main(["plot", first, first + "/"]) == EXIT_USER_ERROR  # one run, named twice
+    assert "a directory is named twice" in capsys.readouterr().err
+    assert main(["plot", first, same_name]) == EXIT_USER_ERROR  # two runs, one label: not silently seeds
+    assert "'p' names runs of different directories" in capsys.readouterr().err
+    # runs that never evaluated at a common step have no curve in common
+    late = run(tmp_path, "late", "seed=2", "epochs=3", "eval_interval=3")
+    assert main(["plot", first, late, "--seeds-of", "x"]) == EXIT_USER_ERROR
+    assert "never evaluated at the same step" in capsys.readouterr().err
+    # the table beside the figure never replaces a file plot did not write
+    notes = tmp_path / "notes.md"
+    notes.write_text("# my notes\n")
+    assert main(["plot", first, "--out", str(tmp_path / "notes.png")]) == EXIT_USER_ERROR
+    assert f"'{notes}' exists and arise plot did not write it" in capsys.readouterr().err
+    assert notes.read_text() == "# my notes\n"
+    assert main(["plot", first, "--out", str(tmp_path / "table.png")]) == 0
+    assert main(["plot", first, "--out", str(tmp_path / "table.png")]) == 0  # its own table: rewritten
+    assert "| p | 1 | 100 |" in (tmp_path / "table.md").read_text()  # the final step is named
+    monkeypatch.chdir(first)
+    assert main(["plot", "."]) == 0 and (tmp_path / "p" / "p.png").is_file()  # named after the directory
+
+
 def test_a_diverged_run_is_recorded_and_the_sweep_finishes(tmp_path, monkeypatch) -> None:
     import arise.train
     from arise.errors import DivergedError

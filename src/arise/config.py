@@ -169,6 +169,9 @@ class RunConfig(BaseModel):
         if self.algorithm != "ddpg" and (self.state_range is not None or self.action_range is not None):
             raise ValueError(f"state_range and action_range are the report's DDPG normalisation; {self.algorithm} "
                              "does not undo it when acting: remove them (obs_normalization is its way)")
+        if self.obs_normalization and self.state_range is not None:  # two rescalings, applied in other orders
+            raise ValueError("obs_normalization and state_range both rescale observations, and acting and "
+                             "learning would apply them in different orders: keep one (state_range: null)")
         if self.batch_size > self.buffer_size:
             raise ValueError(f"batch_size ({self.batch_size}) is bigger than buffer_size "
                              f"({self.buffer_size}); lower batch_size or raise buffer_size")

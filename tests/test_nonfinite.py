@@ -216,3 +216,12 @@ def test_a_stop_at_an_epoch_end_reset_resumes_with_no_rate_for_the_empty_epoch(t
     metrics = read_csv(run_dir / "metrics.csv")
     assert metrics["step"] == [100, 200, 300]
     assert np.isnan(metrics["time/sps"][0]) and all(rate > 0 for rate in metrics["time/sps"][1:])
+
+
+def test_the_random_benchmark_and_exploration_stop_at_a_non_finite_step_with_one_line(tmp_path, capsys) -> None:
+    for command in ("random", "explore"):  # every 40th step of this Pendulum is NaN or inf, in its first episode
+        assert main([command, FAULTY_ID, "--episodes", "1", "--out", str(tmp_path / command)]) == EXIT_USER_ERROR
+        err = capsys.readouterr().err
+        assert f"{FAULTY_ID} returned a non-finite observation (dims [1]) at step 40 of the random episode" in err
+        assert err.count("\n") == 1
+        assert not (tmp_path / command / "random.json").exists()  # no averages of NaN written

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from arise.bodies import EpisodeTracker, make_probe
-from arise.envs import make_env
+from arise.envs import make_env, nonfinite_field
+from arise.errors import SimulatorError
 
 
 @dataclass(frozen=True)
@@ -31,10 +32,12 @@ def random_episodes(env_name: str, episodes: int, seed: int) -> Iterator[RandomE
     try:
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + i)
+            _check_finite(env_name, obs, 0.0, seed + i, 0)
             tracker.start()
             seen, total, done, terminated = [obs], 0.0, False, False
             while not done:
                 obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+                _check_finite(env_name, obs, reward, seed + i, len(seen))
                 tracker.step(info)
                 seen.append(obs)
                 total += float(reward)
@@ -42,6 +45,13 @@ def random_episodes(env_name: str, episodes: int, seed: int) -> Iterator[RandomE
             yield RandomEpisode(total, len(seen) - 1, bool(terminated), np.asarray(seen), tracker.finish())
     finally:
         env.close()
+
+
+def _check_finite(env_name: str, obs: np.ndarray, reward: float, seed: int, step: int) -> None:
+    """A random episode is counted whole or not at all: NaN/inf would turn every average into NaN."""
+    if (field := nonfinite_field(obs, reward)) is not None:
+        raise SimulatorError(f"{env_name} returned a non-finite {field} at step {step} of the random episode with "
+                             f"seed {seed}: it cannot be counted; try another --seed, or check the simulator")
 
 
 @dataclass(frozen=True)
@@ -92,8 +102,9 @@ def explore(env_name: str, episodes: int, seed: int, out_dir: Path) -> tuple[Pat
     from arise.plots import observation_figure
 
     observations = np.concatenate([r.observations for r in random_episodes(env_name, episodes, seed)])
-    space = make_env(env_name).observation_space
-    low, high = space.low.reshape(-1), space.high.reshape(-1)
+    env = make_env(env_name)
+    low, high = env.observation_space.low.reshape(-1), env.observation_space.high.reshape(-1)
+    env.close()
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "observations.csv"
     with table.open("w", newline="") as handle:

@@ -103,6 +103,13 @@ def test_an_env_with_image_observations_is_refused_before_a_run_directory(tmp_pa
     assert not any(tmp_path.iterdir())
 
 
+def test_a_replay_memory_bigger_than_the_machine_is_refused_before_a_run_directory(tmp_path, capsys) -> None:
+    assert main(["train", "--runs-dir", str(tmp_path), "--set", "buffer_size=99999999999999"]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert "buffer_size 99999999999999 needs 4000000.0 GB of replay memory for pendulum, more than this" in err
+    assert err.count("\n") == 1 and list(tmp_path.iterdir()) == []
+
+
 def test_unavailable_gpu(tmp_path, capsys) -> None:
     import torch
 

@@ -56,6 +56,15 @@ def as_tensors(batch: Batch, device: torch.device) -> TensorBatch:
     return TensorBatch(*(tensor(x) for x in batch[:5]), tensor(batch.weights), tensor(batch.discounts))
 
 
+def memory_bytes(capacity: int, obs_dim: int, act_dim: int, prioritized: bool) -> int:
+    """What a full replay memory of `capacity` transitions holds: float32 obs, next obs, action,
+    reward and two flags per transition, and with prioritised replay a float64 sum tree of twice
+    the next power of two leaves."""
+    per_transition = 4 * (2 * obs_dim + act_dim + 3)
+    tree = 16 * (1 << max(capacity - 1, 0).bit_length()) if prioritized else 0
+    return capacity * per_transition + tree
+
+
 class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int, n_step: int = 1,
                  gamma: float = 0.99) -> None:

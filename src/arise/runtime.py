@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import sys
 
 import torch
@@ -30,6 +31,11 @@ def keep_tensors_on_the_heap() -> bool:
         return bool(libc.mallopt(_M_MMAP_THRESHOLD, _HEAP_LIMIT)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, _HEAP_LIMIT))
     except (OSError, AttributeError):
         return False
+
+
+def ram_bytes() -> int:
+    """This machine's physical memory."""
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
 def configure(threads: int) -> None:

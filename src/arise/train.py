@@ -23,14 +23,14 @@ from tqdm import tqdm
 from arise import checkpoint, runlock
 from arise.algos import Algorithm, make_algorithm
 from arise.bodies import EpisodeTracker, make_probe, metric_names
-from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer
+from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_number, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
 from arise.errors import CheckpointError, ConfigError, DivergedError, SimulatorError
 from arise.evaluate import Evaluation, evaluate
 from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog, replace_rows, rows_up_to, run_config_path
 from arise.policy import policy_payload
-from arise.runtime import configure
+from arise.runtime import configure, ram_bytes
 
 # Called after every evaluation with (env step, result): sweeps report to Ray Tune, `arise tune` to Optuna
 # (which may stop the run by raising).
@@ -151,6 +151,11 @@ class Trainer:
 
     def _new_memory(self) -> ReplayBuffer:
         c, returns = self.config, {"n_step": self.config.n_step, "gamma": self.config.gamma}
+        # numpy reserves the arrays lazily: one bigger than the machine would be killed once it filled up
+        needed, machine = memory_bytes(c.buffer_size, self.obs_dim, self.act_dim, c.prioritized_replay), ram_bytes()
+        if needed > machine:
+            raise ConfigError(f"buffer_size {c.buffer_size} needs {needed / 1e9:.1f} GB of replay memory for "
+                              f"{c.env}, more than this machine's {machine / 1e9:.1f} GB: lower buffer_size")
         if c.prioritized_replay:
             return PrioritizedReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim, c.seed + 2, c.per_alpha,
                                            c.per_epsilon, **returns)

@@ -31,6 +31,19 @@ def test_exported_policy_acts_exactly_as_the_checkpoint(tmp_path, algorithm, cap
     assert main(["export", str(run), "--out", str(out), "--checkpoint", "latest"]) == 0  # a newer policy replaces it
 
 
+def test_exporting_a_checkpoint_written_before_any_evaluation_says_so(tmp_path, capsys) -> None:
+    from arise import checkpoint
+
+    run = train(validate(TINY), tmp_path, "run").run_dir
+    latest = run / "checkpoints" / "latest.pt"
+    saved = {k: v for k, v in checkpoint.load(latest).items() if k != "format"}
+    saved["progress"]["best_eval"] = float("-inf")  # as a checkpoint before the first evaluation holds it
+    checkpoint.save(saved, latest)
+    capsys.readouterr()
+    assert main(["export", str(run), "--out", str(tmp_path / "p.pt"), "--checkpoint", "latest"]) == 0
+    assert "after 300 env steps (not evaluated yet)" in capsys.readouterr().out
+
+
 def test_export_never_overwrites_a_checkpoint(tmp_path, capsys) -> None:
     run = train(validate(TINY), tmp_path, "run").run_dir
     latest = run / "checkpoints" / "latest.pt"

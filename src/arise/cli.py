@@ -6,6 +6,7 @@ User errors (AriseError) print one line and exit with code 2; `--debug` shows th
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -15,6 +16,8 @@ from arise.errors import AriseError
 
 EXIT_USER_ERROR = 2
 RUNS_DIR = "runs"  # where `arise train` puts run directories unless told
+PLOT_TABLE_MARK = "<!-- arise plot's table: the next plot to this name rewrites it -->"  # never another file
+OLD_PLOT_TABLE = "| configuration | seeds |"  # how tables began before the mark
 
 
 def positive_int(text: str) -> int:
@@ -120,9 +123,12 @@ def _export(args: argparse.Namespace) -> None:
     out = Path(args.out)
     policy = export(args.run, out, f"{args.checkpoint}.pt")
     trained = policy["trained"]
+    best = trained["best_eval"]
+    evaluated = (f"best evaluation so far {best:.1f}" if isinstance(best, int | float) and math.isfinite(best)
+                 else "not evaluated yet")
+    steps = f"{trained['env_steps']:,}" if isinstance(trained["env_steps"], int) else "?"
     print(f"policy {out} ({out.stat().st_size / 1e3:.0f} kB): {policy['config']['algorithm']} on "
-          f"{policy['config']['env']} after {trained['env_steps']} env steps (best evaluation so far "
-          f"{trained['best_eval']:.1f})")
+          f"{policy['config']['env']} after {steps} env steps ({evaluated})")
 
 
 def _walk(args: argparse.Namespace) -> None:
@@ -162,15 +168,19 @@ def _plot(args: argparse.Namespace) -> None:
 
     paths = [Path(p) for p in args.paths]
     groups = load_groups(paths, args.seeds_of)
-    title = args.title or args.seeds_of or paths[0].name
+    title = args.title or args.seeds_of or paths[0].resolve().name
     out = Path(args.out) if args.out else paths[0] / f"{title}.png"
     if out.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise AriseError(f"--out '{out}': give a .png, .pdf or .svg file")
+    notes = out.with_suffix(".md")
+    if notes.is_file() and not notes.read_text(errors="replace").startswith((PLOT_TABLE_MARK, OLD_PLOT_TABLE)):
+        raise AriseError(f"'{notes}' exists and arise plot did not write it (the table goes beside the figure): "
+                         "give --out another name")
     figure(groups, out, title)
     markdown = table(groups)
-    out.with_suffix(".md").write_text(markdown + "\n")
+    notes.write_text(f"{PLOT_TABLE_MARK}\n{markdown}\n")
     print(markdown)
-    print(f"saved {out} and {out.with_suffix('.md')}")
+    print(f"saved {out} and {notes}")
 
 
 def _status(args: argparse.Namespace) -> None:

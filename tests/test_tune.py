@@ -82,10 +82,46 @@ def test_bad_searches_fail_before_any_trial(tmp_path, capsys) -> None:
         load_search(write_search(tmp_path, name="../elsewhere"))
     with pytest.raises(ConfigError, match="both log and step"):
         load_search(write_search(tmp_path, space={"tau": {"low": 0.01, "high": 0.1, "log": True, "step": 0.01}}))
+    for pruner, message in (([], "'pruner' must be a JSON object"), ({"startup_trials": "x"}, "must be a whole"),
+                            ({"startup_trials": -3}, "startup_trials must be a whole number >= 0")):
+        with pytest.raises(ConfigError, match=message):
+            load_search(write_search(tmp_path, pruner=pruner))
+    with pytest.raises(ConfigError, match="log must be true or false"):
+        load_search(write_search(tmp_path, space={"tau": {"low": 0.01, "high": 0.1, "log": "yes"}}))
+    for batch in ({"low": 16, "high": 64, "step": 0.5}, {"low": 16, "high": 256.0}):  # 42.5 would fail every trial
+        with pytest.raises(ConfigError, match="'batch_size' is a whole-number key"):
+            load_search(write_search(tmp_path, space={"batch_size": batch}))
     assert main(["tune", write_search(tmp_path), "--out", str(tmp_path / "o"), "--storage", "nosuchdb://x"]) \
         == EXIT_USER_ERROR
     assert "cannot open the study storage" in capsys.readouterr().err
     assert not (tmp_path / "o" / "trial-0").exists()
+
+
+def test_a_study_that_does_not_fit_its_space_or_directory_is_refused_before_any_trial(tmp_path, capsys) -> None:
+    out, storage = tmp_path / "out", f"sqlite:///{tmp_path / 'shared.db'}"
+    assert main(["tune", write_search(tmp_path, trials=1), "--out", str(out), "--storage", storage]) == 0
+    other_choices = {**SPACE, "batch_size": {"choices": [8, 32]}}  # Optuna cannot mix these in one study
+    assert main(["tune", write_search(tmp_path, space=other_choices), "--out", str(out), "--storage", storage]) \
+        == EXIT_USER_ERROR
+    assert "space 'batch_size' differs from the one the study 'tiny' searched" in capsys.readouterr().err
+    fresh = f"sqlite:///{tmp_path / 'fresh.db'}"  # a new study numbers its trials from 0 again
+    assert main(["tune", write_search(tmp_path, trials=1), "--out", str(out), "--storage", fresh]) == EXIT_USER_ERROR
+    assert "holds trial directories this study never ran (trial-0)" in capsys.readouterr().err
+    assert json.loads((out / "best.json").read_text())["trial"] == 0  # the first study's result is kept
+
+
+def test_a_failed_trial_is_one_line_and_the_search_goes_on(tmp_path, capsys, monkeypatch) -> None:
+    import arise.train
+    from arise.errors import DivergedError
+
+    def diverge(*args, **kwargs):
+        raise DivergedError("the agent diverged at step 7: a test")
+
+    monkeypatch.setattr(arise.train, "train", diverge)
+    assert main(["tune", write_search(tmp_path, trials=2), "--out", str(tmp_path / "out")]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.count("failed: the agent diverged at step 7: a test") == 2
+    assert "2 trials in the study (2 fail)" in captured.out and "Traceback" not in captured.out + captured.err
 
 
 def test_shipped_search_is_valid() -> None:

@@ -157,7 +157,7 @@ def _tune(args: argparse.Namespace) -> None:
     states = [t.state.name.lower() for t in study.trials]
     counts = ", ".join(f"{states.count(s)} {s}" for s in sorted(set(states)))
     print(f"tune {search.name}: {len(states)} trials in the study ({counts}); run directories in {out}")
-    if (out / "best.json").exists():
+    if any(t.state.name == "COMPLETE" for t in study.trials):
         best = study.best_trial
         print(f"best: trial {best.number}, {search.objective} eval return {best.value:.4g}; "
               f"config {out / 'best-config.json'} (arise train {out / 'best-config.json'})")

@@ -102,6 +102,8 @@ def _dimension(name: str, spec: Any, source: str) -> Dimension:
     low, high = spec["low"], spec["high"]
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (low, high)) or low >= high:
         raise ConfigError(f"{source}: space '{name}' needs numbers low < high (got {low!r}, {high!r})")
+    if not isinstance(spec.get("log", False), bool):
+        raise ConfigError(f"{source}: space '{name}' log must be true or false (got {spec['log']!r})")
     if spec.get("log") and low <= 0:
         raise ConfigError(f"{source}: space '{name}' is log-scaled, so low must be > 0 (got {low!r})")
     if spec.get("log") and spec.get("step") is not None:
@@ -132,14 +134,24 @@ def load_search(path: str | Path) -> Search:
     if objective not in OBJECTIVES:
         raise ConfigError(f"{path}: objective must be one of {', '.join(OBJECTIVES)} (got {objective!r})")
     pruner = spec.get("pruner", {})
+    if not isinstance(pruner, dict):
+        raise ConfigError(f"{path}: 'pruner' must be a JSON object such as {{\"startup_trials\": 5}} (got {pruner!r})")
     if set(pruner) - PRUNER_KEYS:
         raise ConfigError(f"{path}: unknown pruner keys {sorted(set(pruner) - PRUNER_KEYS)}; use "
                           f"{sorted(PRUNER_KEYS)}")
+    for key, value in pruner.items():
+        if not is_whole_number(value) or value < 0:
+            raise ConfigError(f"{path}: pruner {key} must be a whole number >= 0 (got {value!r})")
     space = [_dimension(name, s, str(path)) for name, s in spec["space"].items()]
     search = Search(spec["name"], {**read_json(spec["base"]), **spec.get("set", {})}, space,
                     int(spec.get("trials", 20)), objective, int(spec.get("seed", 0)),
                     int(pruner.get("startup_trials", 5)), int(pruner.get("warmup_evaluations", 1)))
     search.config({})
+    for dim in space:  # a whole-number key searched over fractions would fail every trial it samples
+        if not dim.choices and RunConfig.model_fields.get(dim.name) is not None \
+                and RunConfig.model_fields[dim.name].annotation is int and not dim.integer:
+            raise ConfigError(f"{path}: space '{dim.name}' is a whole-number key: give whole numbers for low, high "
+                              "and step")
     for dim in space:  # an unknown key or an out-of-range value fails now, not in trial 7
         for value in dim.choices or [dim.low, dim.high]:
             search.config({dim.name: value})
@@ -195,19 +207,39 @@ def run_search(search: Search, out: Path, storage: str | None = None, trials: in
     out.mkdir(parents=True, exist_ok=True)
     storage = storage or f"sqlite:///{(out / 'study.db').resolve()}"
     study = open_study(search, storage)
+    check_study_fits(search, study, out)
 
     def objective(trial: optuna.Trial) -> float:
         values = {dim.name: dim.suggest(trial) for dim in search.space}
-        config = search.config(values)
-        reporter = _Reporter(trial, search.objective)
-        trial.set_user_attr("run_dir", str(out / f"trial-{trial.number}"))
-        train(config, out, f"trial-{trial.number}", on_evaluation=reporter)
-        return reporter.value
+        try:
+            config = search.config(values)
+            reporter = _Reporter(trial, search.objective)
+            trial.set_user_attr("run_dir", str(out / f"trial-{trial.number}"))
+            train(config, out, f"trial-{trial.number}", on_evaluation=reporter)
+            return reporter.value
+        except AriseError as error:  # a result of its values (a diverged agent...): the search goes on
+            print(f"trial {trial.number} failed: {error}")
+            raise
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optuna.logging.set_verbosity(optuna.logging.ERROR)  # Optuna's own report of a failure is a traceback
     study.optimize(objective, n_trials=trials or search.trials, catch=(AriseError,))
     write_best(search, study, out)
     return study
+
+
+def check_study_fits(search: Search, study: Any, out: Path) -> None:
+    """An AriseError, before any trial, where the study's earlier trials searched another space, or
+    where `out` holds trial directories that this study never ran (its database was replaced)."""
+    for trial in study.trials:
+        for dim in search.space:
+            if dim.name in trial.distributions and trial.distributions[dim.name] != dim.distribution():
+                raise AriseError(f"space '{dim.name}' differs from the one the study {search.name!r} searched in its "
+                                 "earlier trials: give the search another name, or another --out or --storage")
+    ran = {f"trial-{trial.number}" for trial in study.trials}
+    strangers = sorted(path.name for path in out.glob("trial-*") if path.is_dir() and path.name not in ran)
+    if strangers:
+        raise AriseError(f"'{out}' holds trial directories this study never ran ({', '.join(strangers[:3])}): its "
+                         "database was replaced or --storage names another; give another --out")
 
 
 def write_best(search: Search, study: Any, out: Path) -> Path | None:

@@ -31,6 +31,18 @@ def test_exported_policy_acts_exactly_as_the_checkpoint(tmp_path, algorithm, cap
     assert main(["export", str(run), "--out", str(out), "--checkpoint", "latest"]) == 0  # a newer policy replaces it
 
 
+def test_checkpoint_choice_with_a_file_is_refused_not_ignored(tmp_path, capsys) -> None:
+    run = train(validate(TINY), tmp_path, "run").run_dir
+    latest = str(run / "checkpoints" / "latest.pt")
+    for command in (["evaluate", latest], ["render", latest, "--out", str(tmp_path / "w.gif")],
+                    ["export", latest, "--out", str(tmp_path / "p.pt")]):
+        assert main([*command, "--checkpoint", "best"]) == EXIT_USER_ERROR
+        assert "--checkpoint picks a checkpoint of a run directory, and" in capsys.readouterr().err
+    assert main(["evaluate", latest, "--episodes", "1"]) == 0  # the file itself, as before
+    assert main(["render", str(run), "--checkpoint", "best", "--out", str(tmp_path / "W.GIF"), "--max-steps", "5"]) == 0
+    assert Image.open(tmp_path / "W.GIF").format == "GIF"  # the suffix in any case
+
+
 def test_exporting_a_checkpoint_written_before_any_evaluation_says_so(tmp_path, capsys) -> None:
     from arise import checkpoint
 

@@ -50,6 +50,12 @@ def test_bad_studies_fail_before_running(tmp_path) -> None:
         load_study(write_study(tmp_path, grid=[{"tau": [0.1]}]))
     with pytest.raises(ConfigError, match="name must be a plain directory name"):
         load_study(write_study(tmp_path, name="../../elsewhere"))
+    run_config = tmp_path / "run-config.json"
+    run_config.write_text(json.dumps({"algorithm": "ddpg", "env": "pendulum", "tau": 0.01}))
+    with pytest.raises(ConfigError, match=r"run-config\.json is a run config, not a study: arise train"):
+        load_study(str(run_config))
+    with pytest.raises(ConfigError, match=r"study '.*' is a directory: give a JSON file"):
+        load_study(str(tmp_path))
     for base in (5, None, ""):
         with pytest.raises(ConfigError, match="'base' must name a preset or config file"):
             load_study(write_study(tmp_path, base=base))

@@ -44,6 +44,14 @@ def given(text: str) -> str:
     return text
 
 
+def checkpoint_file(args: argparse.Namespace, default: str) -> str:
+    """The checkpoint of a run directory that --checkpoint names; refused with a file, which has no choice."""
+    if args.checkpoint is not None and Path(args.run).is_file():
+        raise AriseError(f"--checkpoint picks a checkpoint of a run directory, and '{args.run}' is a file: "
+                         "drop --checkpoint, or give the run directory")
+    return f"{args.checkpoint or default}.pt"
+
+
 def _train(args: argparse.Namespace) -> None:
     from arise import config as cfg
 
@@ -70,7 +78,7 @@ def _evaluate(args: argparse.Namespace) -> None:
     from arise.evaluate import evaluate, load_agent
     from arise.runtime import ACTING_THREADS, configure
 
-    config, agent = load_agent(args.run, f"{args.checkpoint}.pt")
+    config, agent = load_agent(args.run, checkpoint_file(args, "latest"))
     configure(ACTING_THREADS)
     env = make_env(config.env)
     try:
@@ -114,14 +122,14 @@ def _record(args: argparse.Namespace, source: str | Path, which: str = "latest.p
 
 
 def _render(args: argparse.Namespace) -> None:
-    _record(args, args.run, f"{args.checkpoint}.pt")
+    _record(args, args.run, checkpoint_file(args, "latest"))
 
 
 def _export(args: argparse.Namespace) -> None:
     from arise.policy import export
 
     out = Path(args.out)
-    policy = export(args.run, out, f"{args.checkpoint}.pt")
+    policy = export(args.run, out, checkpoint_file(args, "best"))
     trained = policy["trained"]
     best = trained["best_eval"]
     evaluated = (f"best evaluation so far {best:.1f}" if isinstance(best, int | float) and math.isfinite(best)
@@ -244,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Print mean ± std return of a saved agent over N episodes.")
     ev.add_argument("run", type=given, help="run directory or checkpoint file")
     ev.add_argument("--episodes", type=positive_int, default=10)
-    ev.add_argument("--checkpoint", choices=["latest", "best"], default="latest",
+    ev.add_argument("--checkpoint", choices=["latest", "best"],
                     help="which checkpoint of a run directory (default: latest)")
     ev.add_argument("--seed", type=seed_int, help="evaluation seed (default: the run's)")
     ev.set_defaults(func=_evaluate)
@@ -266,7 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
                          description="One deterministic episode from a fresh env; prints its return and distance.")
     ren.add_argument("run", type=given, help="run directory or checkpoint file")
     ren.add_argument("--out", type=given, default="walk.gif", help="output file, .gif or .mp4 (default: walk.gif)")
-    ren.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
+    ren.add_argument("--checkpoint", choices=["latest", "best"],
+                     help="which checkpoint of a run directory (default: latest)")
     ren.add_argument("--seed", type=seed_int, help="episode seed (default: the run's)")
     recording_options(ren, frame_skip=1, fps=30, size=None)
     ren.set_defaults(func=_render)
@@ -276,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "from a run's checkpoint; arise evaluate and render read the file like a run.")
     exp.add_argument("run", type=given, help="run directory or checkpoint file")
     exp.add_argument("--out", type=given, required=True, help="policy file to write (.pt)")
-    exp.add_argument("--checkpoint", choices=["latest", "best"], default="best",
+    exp.add_argument("--checkpoint", choices=["latest", "best"],
                      help="which of a run directory's checkpoints (default: best)")
     exp.set_defaults(func=_export)
 

@@ -259,12 +259,12 @@ def read_json(path: str | Path, kind: str = "config") -> dict[str, Any]:
         text, source = preset.read_text(), f"preset {path}"
     elif path.is_dir():
         hint = f" (to continue that run: arise train --resume {path})" if (path / "config.json").is_file() else ""
-        raise ConfigError(f"config '{path}' is a directory: give a JSON file{hint}")
+        raise ConfigError(f"{kind} '{path}' is a directory: give a JSON file{hint}")
     else:
         try:
             text, source = path.read_text(encoding="utf-8"), str(path)
         except UnicodeDecodeError:
-            raise ConfigError(f"config '{path}' is not a UTF-8 text file: give a JSON config") from None
+            raise ConfigError(f"{kind} '{path}' is not a UTF-8 text file: give a JSON {kind} file") from None
     try:
         values = json.loads(text)
     except json.JSONDecodeError as error:

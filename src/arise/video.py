@@ -39,7 +39,7 @@ def record_episode(agent: Algorithm, env_name: str, out: Path, seed: int, fps: i
                    max_steps: int = 1000, frame_skip: int = 1, size: int | None = None) -> Recording:
     """Write a GIF or MP4 (by suffix) of one deterministic episode from a fresh env; `size` caps the
     frames' longer side in pixels (smaller files) and renders without shadows (faster)."""
-    if out.suffix not in FORMATS:
+    if out.suffix.lower() not in FORMATS:
         raise AriseError(f"cannot write '{out}': use a {' or '.join(FORMATS)} file name")
     env = make_env(env_name, render_mode="rgb_array", render_size=size)
     if size is not None:  # a small GIF: fast frames matter more than shadows
@@ -78,7 +78,8 @@ def write_frames(frames: list[np.ndarray], out: Path, fps: int, size: int | None
         scale = size / max(height, width)
         shape = (max(2, round(width * scale / 2) * 2), max(2, round(height * scale / 2) * 2))  # even, for MP4
         frames = [np.asarray(Image.fromarray(f).resize(shape, Image.Resampling.LANCZOS)) for f in frames]
-    if out.suffix == ".gif":  # 64 colours without dithering: dither noise differs frame to frame and doubles the file
+    # a GIF in 64 colours without dithering: dither noise differs frame to frame and doubles the file
+    if out.suffix.lower() == ".gif":
         images = [Image.fromarray(frame).quantize(colors=64, dither=Image.Dither.NONE) for frame in frames]
         images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     else:

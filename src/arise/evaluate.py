@@ -72,8 +72,8 @@ def _check_finite(env: gym.Env, obs: np.ndarray, reward: float, seed: int, when:
                              "simulator")
 
 
-def run_episode(agent: Algorithm, env: gym.Env, seed: int, tracker: EpisodeTracker | None = None,
-                explore: bool = False) -> Episode:
+def run_episode(agent: Algorithm, env: gym.Env, seed: int, tracker: EpisodeTracker | None = None) -> Episode:
+    """One deterministic episode (the policy's mean action, no exploration)."""
     tracker = tracker or EpisodeTracker(None)
     obs, _ = env.reset(seed=seed)
     _check_finite(env, obs, 0.0, seed, "on reset")
@@ -81,7 +81,7 @@ def run_episode(agent: Algorithm, env: gym.Env, seed: int, tracker: EpisodeTrack
     tracker.start()
     total, length = 0.0, 0
     while True:
-        obs, reward, terminated, truncated, info = env.step(agent.act(obs, explore=explore))
+        obs, reward, terminated, truncated, info = env.step(agent.act(obs, explore=False))
         _check_finite(env, obs, reward, seed, f"at step {length + 1}")
         total += float(reward)
         length += 1

@@ -39,22 +39,13 @@ def _finite(xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]
     return [p[0] for p in pairs], [p[1] for p in pairs]
 
 
-def learning_curve(metrics_csv: Path, out: Path, title: str,
-                   panels: list[tuple[str, str]] | None = None, log_keys: tuple[str, ...] = (),
-                   bands: dict[str, tuple[float, float, str]] | None = None) -> Path:
-    """Four panels of metrics.csv against env steps; `log_keys` get a log scale, `bands` a shaded
-    reference range (low, high, label), e.g. a published result."""
+def learning_curve(metrics_csv: Path, out: Path, title: str) -> Path:
+    """Four panels of metrics.csv against env steps."""
     columns = read_csv(metrics_csv)
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    for ax, (key, label) in zip(axes.flat, panels or CURVE_PANELS, strict=True):
+    for ax, (key, label) in zip(axes.flat, CURVE_PANELS, strict=True):
         xs, ys = _finite(columns.get("step", []), columns.get(key, []))
         ax.plot(xs, ys, marker="o" if key.startswith("eval/") else None, markersize=3, linewidth=0.8)
-        if key in log_keys:
-            ax.set_yscale("log")
-        if bands and key in bands:
-            low, high, band_label = bands[key]
-            ax.axhspan(low, high, color="orange", alpha=0.3, label=band_label)
-            ax.legend(loc="lower right", fontsize=8)
         ax.set_title(label)
         ax.grid(alpha=0.3)
     for ax in axes[1]:

@@ -131,6 +131,11 @@ def test_episode_metrics_distance_speed_heading_and_height() -> None:
     assert metrics["distance"] == 3.0
     assert metrics["speed"] == pytest.approx(3.0 / (3 * 0.5))
     assert metrics["heading_deviation_deg"] == pytest.approx(math.degrees(math.atan2(3.0, 3.0)))
+    mirrored = EpisodeTracker(ScriptedProbe([Pose(p.x, -p.y, p.com_height) for p in poses]))  # veering right
+    mirrored.start()
+    for _ in range(3):
+        mirrored.step({"alive": 2.0})
+    assert mirrored.finish()["heading_deviation_deg"] == metrics["heading_deviation_deg"]  # the same deviation
     assert metrics["com_height_mean"] == pytest.approx(0.8) and metrics["com_height_min"] == 0.7
     assert metrics["reward_alive"] == 6.0
 

@@ -154,7 +154,8 @@ class EpisodeTracker:
         if self.probe is None or self.start_pose is None or self.steps == 0:
             return {}
         dx, dy = self.last_pose.x - self.start_pose.x, self.last_pose.y - self.start_pose.y
-        heading = math.degrees(math.atan2(dy, dx)) if math.hypot(dx, dy) > 1e-6 else 0.0
+        # a magnitude: episodes veering left and right must not average to a straight walk
+        heading = abs(math.degrees(math.atan2(dy, dx))) if math.hypot(dx, dy) > 1e-6 else 0.0
         metrics = {"com_height_mean": self.height_sum / self.steps, "com_height_min": self.height_min,
                    "distance": dx, "speed": dx / (self.steps * self.probe.dt), "heading_deviation_deg": heading}
         metrics.update({f"reward_{n}": float(v) for n, v in zip(self.probe.component_names, self.component_sums,

@@ -5,8 +5,8 @@ that fills the memory) for arise and for SB3 with the same network sizes, batch,
 exploration, and their ratio (target: arise >= 2.5x); then arise's bare update cost (no env) and
 env-only cost, and how close the loop comes to their sum (target: within 15%). Last, the floor under
 each update: its matrix-product FLOPs (counted by torch's FlopCounterMode on arise's own update) at
-this core's measured matmul throughput for the case's sizes and precision, as in
-shared/tools/roofline.py; "best ratio" is the most any implementation could reach against SB3 here
+this core's measured matmul throughput for the case's sizes and precision (update_flops and
+matmul_flops_per_s below); "best ratio" is the most any implementation could reach against SB3 here
 (SB3's step time over floor + env step). A second table splits the loop's step into the update, the
 env step and the action as timed inside it, beside their bare costs. Needs the bench extra: pip install -e '.[bench]'.
 

@@ -280,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     recording_options(ren, frame_skip=1, fps=30, size=None)
     ren.set_defaults(func=_render)
 
-    exp = sub.add_parser("export", help="write a run's policy (actor only, ~0.5 MB) to a file",
+    exp = sub.add_parser("export", help="write a run's policy (actor only, ~0.6 MB) to a file",
                          description="Keep only what acting needs (actor, observation statistics, temperature) "
                          "from a run's checkpoint; arise evaluate and render read the file like a run.")
     exp.add_argument("run", type=given, help="run directory or checkpoint file")

@@ -52,20 +52,30 @@ def load_groups(paths: list[Path], seeds_of: str | None = None) -> dict[str, Gro
         check_same_configuration(paths)
         runs = [(seeds_of, path) for path in paths]
         return groups_of(runs)
+    if len({path.resolve() for path in paths}) < len(paths):
+        raise AriseError("a directory is named twice: its runs would count twice; name each once")
     runs: list[tuple[str, Path]] = []
+    sources: dict[str, set[tuple[Path, str]]] = {}  # label -> the sweep groups or run directories behind it
     several = sum((path / "sweep.json").is_file() for path in paths) > 1
     for path in paths:
+        name_of = path.resolve().name  # `arise plot .` names the directory, not ''
         if (path / "sweep.json").is_file():
             for name in sweep_runs(path):
                 group = name.rsplit(",seed=", 1)[0]
-                if several:
-                    group = path.name if group == "base" else f"{path.name}: {group}"
-                runs.append((group, path / name))
+                label = (name_of if group == "base" else f"{name_of}: {group}") if several else group
+                runs.append((label, path / name))
+                sources.setdefault(label, set()).add((path.resolve(), group))
         elif (path / "metrics.csv").is_file():
-            runs.append((path.name, path))
+            runs.append((name_of, path))
+            sources.setdefault(name_of, set()).add((path.resolve(), ""))
         else:
             raise AriseError(f"'{path}' is neither a sweep directory (sweep.json, written when a sweep "
                              "finishes) nor a run directory (metrics.csv)")
+    for label, behind in sources.items():
+        if len(behind) > 1:  # pooled as seeds of one configuration unchecked: --seeds-of checks that
+            where = ", ".join(sorted(str(path) for path, _ in behind))
+            raise AriseError(f"'{label}' names runs of different directories ({where}): to pool runs trained "
+                             "apart as seeds, give --seeds-of LABEL; else plot them apart")
     return groups_of(runs)
 
 
@@ -122,6 +132,11 @@ def groups_of(runs: list[tuple[str, Path]]) -> dict[str, Group]:
         evaluations = [{s: r for s, r in zip(t["step"], t["eval/mean_return"], strict=True) if r == r}
                        for t in tables]
         shared = sorted(set.intersection(*(set(e) for e in evaluations)))  # runs may evaluate at other steps
+        if not shared:
+            steps = "; ".join(f"{run}: {min(e):.0f}-{max(e):.0f}" for (_, run), e in
+                              zip([r for r in runs if r[0] == label], evaluations, strict=True))
+            raise AriseError(f"the runs of '{label}' never evaluated at the same step ({steps}), so they have no "
+                             "curve in common: plot them apart")
         loss_length = min(len(t["step"]) for t in tables)
         groups[label] = Group(label, np.array(shared), np.array([[e[s] for s in shared] for e in evaluations]),
                               np.array([t["train/critic_loss"][:loss_length] for t in tables]),
@@ -130,16 +145,17 @@ def groups_of(runs: list[tuple[str, Path]]) -> dict[str, Group]:
 
 
 def table(groups: dict[str, Group]) -> str:
-    """Markdown: per group, the final return (mean and IQM, 95% CIs) and the mean return over all
-    evaluations (the area under the learning curve: how fast it learnt), with its 95% CI."""
-    lines = ["| configuration | seeds | final return (mean, 95% CI) | final IQM (95% CI) "
-             "| mean over the run (95% CI) |", "|---|---|---|---|---|"]
+    """Markdown: per group, the final return (mean and IQM, 95% CIs) at the last step all its runs
+    evaluated at (a short run cuts its group there: the column says where), and the mean return over
+    those evaluations (the area under the learning curve: how fast it learnt), with its 95% CI."""
+    lines = ["| configuration | seeds | final step | final return (mean, 95% CI) | final IQM (95% CI) "
+             "| mean over the run (95% CI) |", "|---|---|---|---|---|---|"]
     for label, g in groups.items():
         final, area = g.returns[:, -1], g.returns.mean(axis=1)
         lo, hi = bootstrap_ci(final)
         iqm_lo, iqm_hi = bootstrap_ci(final, iqm)
         area_lo, area_hi = bootstrap_ci(area)
-        lines.append(f"| {label} | {len(final)} | {final.mean():.1f} [{lo:.1f}, {hi:.1f}] | "
+        lines.append(f"| {label} | {len(final)} | {g.steps[-1]:,.0f} | {final.mean():.1f} [{lo:.1f}, {hi:.1f}] | "
                      f"{iqm(final):.1f} [{iqm_lo:.1f}, {iqm_hi:.1f}] | "
                      f"{area.mean():.1f} [{area_lo:.1f}, {area_hi:.1f}] |")
     return "\n".join(lines)

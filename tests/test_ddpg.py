@@ -122,6 +122,29 @@ def test_flat_adam_matches_torch_adam() -> None:
         torch.testing.assert_close(a, b)
 
 
+def test_critic_weight_decay_reaches_the_weight_matrices_only() -> None:
+    """As torch.optim.Adam with L2 on the linear weights and none on biases or batch-norm scales and
+    shifts (decaying a batch-norm scale would shrink its layer's output)."""
+    from arise.flat import flat_adam
+
+    torch.manual_seed(0)
+    ours = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.BatchNorm1d(8), nn.Linear(8, 1))
+    reference = copy.deepcopy(ours)
+    optimizer = flat_adam(ours, lr=1e-2, weight_decay=0.1)
+    weights = [reference[0].weight, reference[3].weight]
+    others = [p for p in reference.parameters() if all(p is not w for w in weights)]
+    torch_adam = torch.optim.Adam([{"params": weights, "weight_decay": 0.1}, {"params": others, "weight_decay": 0.0}],
+                                  lr=1e-2)
+    for _ in range(5):
+        x = torch.randn(16, 4)
+        optimizer.step(ours(x).pow(2).mean())
+        torch_adam.zero_grad()
+        reference(x).pow(2).mean().backward()
+        torch_adam.step()
+    for a, b in zip(ours.parameters(), reference.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+
+
 def test_actor_step_moves_the_policy_uphill_on_q_and_leaves_the_critic() -> None:
     agent = make_agent(actor_learning_rate=1e-2)
     batch = random_batch(64)

@@ -86,8 +86,8 @@ class RunConfig(BaseModel):
     per_epsilon: float = Field(1e-6, gt=0, description="PER: added to |TD error| so no priority is 0.")
     n_step: int = Field(1, ge=1, le=100, description="n-step returns: each update target sums up to n "
                         "discounted rewards before it bootstraps (1: the papers' one-step target).")
-    critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic "
-                                       "(the paper uses 1e-2; the report none).")
+    critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic's weight "
+                                       "matrices (the paper uses 1e-2; the report none).")
     final_layer_init: float | None = Field(3e-3, gt=0, description="Output layers start U(-b, b): the "
                                            "paper's 3e-3; null uses the fan-in rule (PyTorch's default).")
     noise_type: Literal["ou", "gaussian"] = Field("ou", description="Exploration noise process.")

@@ -89,9 +89,11 @@ class FlatAdam:
 
     def __init__(self, params: list[torch.Tensor], flat: torch.Tensor, lr: float, weight_decay: float = 0.0,
                  betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8,
-                 canonical: torch.Tensor | None = None) -> None:
+                 canonical: torch.Tensor | None = None, decayed: torch.Tensor | None = None) -> None:
         self.params, self.flat, self.canonical = params, flat, canonical  # params in flat order
         self.lr, self.weight_decay, self.betas, self.eps = lr, weight_decay, betas, eps
+        # 1 where weight decay applies, 0 elsewhere (None: everywhere, as torch.optim.Adam)
+        self.decayed = decayed
         self.exp_avg = torch.zeros_like(flat)
         self.exp_avg_sq = torch.zeros_like(flat)
         self.flat_grad = torch.zeros_like(flat)
@@ -115,9 +117,13 @@ class FlatAdam:
     @torch.no_grad()
     def apply_flat(self, flat_grad: torch.Tensor) -> None:
         self.steps += 1
+        decay = self.weight_decay
+        if decay and self.decayed is not None:  # L2 on some parameters only: added to their gradient here
+            flat_grad.addcmul_(self.flat, self.decayed, value=decay)
+            decay = 0.0
         torch._fused_adam_([self.flat], [flat_grad], [self.exp_avg], [self.exp_avg_sq], [], [self.steps],
                            lr=self.lr, beta1=self.betas[0], beta2=self.betas[1],
-                           weight_decay=self.weight_decay, eps=self.eps, amsgrad=False, maximize=False)
+                           weight_decay=decay, eps=self.eps, amsgrad=False, maximize=False)
         torch.autograd.graph.increment_version(self.flat)  # the fused kernel does not: Bf16Copy watches it
 
     def state_dict(self) -> dict[str, torch.Tensor | float]:
@@ -156,9 +162,18 @@ def polyak_update(source: nn.Module, target: nn.Module, tau: float) -> None:
 
 
 def flat_adam(net: nn.Module, lr: float, weight_decay: float = 0.0) -> FlatAdam:
-    """Flatten `net`'s parameters and return a FlatAdam over them."""
+    """Flatten `net`'s parameters and return a FlatAdam over them; weight decay, when given, applies to
+    the weight matrices of its linear layers only, not to biases or batch-norm scales and shifts (as
+    OpenAI Baselines' DDPG keeps its L2 term off biases: decaying a batch-norm scale shrinks a layer)."""
     flat = flatten_parameters(net)
-    return FlatAdam(net.flat_params, flat, lr=lr, weight_decay=weight_decay, canonical=canonical_positions(net))
+    decayed = None
+    if weight_decay:
+        decayed = torch.zeros_like(flat)
+        for layer in (m for m in net.modules() if isinstance(m, nn.Linear)):
+            offset = net.flat_offsets[id(layer.weight)]
+            decayed[offset:offset + layer.weight.numel()] = 1.0
+    return FlatAdam(net.flat_params, flat, lr=lr, weight_decay=weight_decay, canonical=canonical_positions(net),
+                    decayed=decayed)
 
 def target_copy(net: nn.Module) -> nn.Module:
     """A frozen copy for soft updates: no gradients, eval mode (batch norm on running statistics),

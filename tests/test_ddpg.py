@@ -111,7 +111,11 @@ def test_flat_adam_matches_torch_adam() -> None:
     ours = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 1))
     reference = copy.deepcopy(ours)
     optimizer = FlatAdam(list(ours.parameters()), flatten_parameters(ours), lr=1e-2, weight_decay=1e-2)
-    torch_adam = torch.optim.Adam(reference.parameters(), lr=1e-2, weight_decay=1e-2)
+    assert_same_steps(ours, optimizer, reference, torch.optim.Adam(reference.parameters(), lr=1e-2, weight_decay=1e-2))
+
+
+def assert_same_steps(ours: nn.Module, optimizer: FlatAdam, reference: nn.Module, torch_adam: torch.optim.Adam) -> None:
+    """Five steps of both optimisers on the same batches leave the same parameters."""
     for _ in range(5):
         x = torch.randn(16, 4)
         optimizer.step(ours(x).pow(2).mean())
@@ -135,14 +139,7 @@ def test_critic_weight_decay_reaches_the_weight_matrices_only() -> None:
     others = [p for p in reference.parameters() if all(p is not w for w in weights)]
     torch_adam = torch.optim.Adam([{"params": weights, "weight_decay": 0.1}, {"params": others, "weight_decay": 0.0}],
                                   lr=1e-2)
-    for _ in range(5):
-        x = torch.randn(16, 4)
-        optimizer.step(ours(x).pow(2).mean())
-        torch_adam.zero_grad()
-        reference(x).pow(2).mean().backward()
-        torch_adam.step()
-    for a, b in zip(ours.parameters(), reference.parameters(), strict=True):
-        torch.testing.assert_close(a, b)
+    assert_same_steps(ours, optimizer, reference, torch_adam)
 
 
 def test_actor_step_moves_the_policy_uphill_on_q_and_leaves_the_critic() -> None:

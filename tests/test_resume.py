@@ -4,6 +4,7 @@ import json
 import math
 
 import pytest
+import torch
 
 from arise.cli import EXIT_USER_ERROR, main
 from arise.config import validate
@@ -319,14 +320,15 @@ def test_a_memory_file_too_big_for_this_machine_stops_the_resume_with_the_fix(tm
 
     train(validate({**BASE, "epochs": 2}), tmp_path, "r")
     metrics = (tmp_path / "r" / "metrics.csv").read_bytes()
-    real_load = checkpoint.load
+    real_load = torch.load
 
-    def out_of_memory_on_the_memory(path, *args, **kwargs):
-        if str(path).endswith(checkpoint.MEMORY):
-            raise MemoryError
-        return real_load(path, *args, **kwargs)
+    def out_of_memory_on_the_memory(file, *args, **kwargs):  # what torch's CPU allocator raises
+        if str(file).endswith(checkpoint.MEMORY):
+            raise RuntimeError("[enforce fail at alloc_cpu.cpp:117] DefaultCPUAllocator: can't allocate memory: "
+                               "you tried to allocate 431000000 bytes. Error code 12 (Cannot allocate memory)")
+        return real_load(file, *args, **kwargs)
 
-    monkeypatch.setattr(checkpoint, "load", out_of_memory_on_the_memory)
+    monkeypatch.setattr(torch, "load", out_of_memory_on_the_memory)
     with pytest.raises(CheckpointError, match=r"memory.pt' \(0\.\d\d GB\) does not fit in this machine's free "
                        "memory: free some and resume again, or move the file away"):
         resume(tmp_path / "r", ["epochs=4"])

@@ -93,11 +93,12 @@ def test_a_study_whose_settings_changed_is_refused_before_its_old_runs_are_filed
     run_sweep(load_study(write_study(tmp_path, seeds=1, set={**TINY, "tau": 0.01})), sweep, workers=1)
     run_dir = sweep / "base,seed=0"
     metrics = (run_dir / "metrics.csv").read_text()
-    edited = load_study(write_study(tmp_path, seeds=1, set={**TINY, "tau": 0.5, "epochs": 3}))
-    with pytest.raises(ConfigError, match=r"'.*base,seed=0' was trained with tau=0.01, not what the study gives it "
-                       "now: the study changed; move that directory away"):
-        run_sweep(edited, sweep, workers=1)
-    assert (run_dir / "metrics.csv").read_text() == metrics
+    edited = load_study(write_study(tmp_path, seeds=[0, 1], set={**TINY, "tau": 0.5, "epochs": 3}))
+    for workers in (1, 2):  # refused before any worker starts: no other run trains on the edited settings
+        with pytest.raises(ConfigError, match=r"'.*base,seed=0' was trained with tau=0.01, not what the study gives "
+                           "it now: the study changed; move that directory away"):
+            run_sweep(edited, sweep, workers=workers)
+        assert (run_dir / "metrics.csv").read_text() == metrics and not (sweep / "base,seed=1").exists()
     # a longer study of the same settings is no change: its run goes on
     longer = load_study(write_study(tmp_path, seeds=1, set={**TINY, "tau": 0.01, "epochs": 3}))
     assert run_sweep(longer, sweep, workers=1) == {"base,seed=0": "resumed"}
@@ -184,7 +185,7 @@ def test_plot_refuses_what_it_would_pool_or_overwrite_unasked(tmp_path, capsys, 
 
     first, same_name = run(tmp_path, "p"), run(tmp_path / "elsewhere", "p", "seed=1")
     assert main(["plot", first, first + "/"]) == EXIT_USER_ERROR  # one run, named twice
-    assert "a directory is named twice" in capsys.readouterr().err
+    assert "/p' is named twice: its runs would count twice" in capsys.readouterr().err
     assert main(["plot", first, same_name]) == EXIT_USER_ERROR  # two runs, one label: not silently seeds
     assert "'p' names runs of different directories" in capsys.readouterr().err
     # runs that never evaluated at a common step have no curve in common
@@ -202,6 +203,8 @@ def test_plot_refuses_what_it_would_pool_or_overwrite_unasked(tmp_path, capsys, 
     assert "| p | 1 | 100 |" in (tmp_path / "table.md").read_text()  # the final step is named
     monkeypatch.chdir(first)
     assert main(["plot", "."]) == 0 and (tmp_path / "p" / "p.png").is_file()  # named after the directory
+    (tmp_path / "best").symlink_to(first)  # a link is named as the link, not as its target
+    assert main(["plot", str(tmp_path / "best")]) == 0 and (tmp_path / "p" / "best.png").is_file()
 
 
 def test_a_diverged_run_is_recorded_and_the_sweep_finishes(tmp_path, monkeypatch) -> None:

@@ -4,6 +4,7 @@ at the final budget, as rliable computes them (Agarwal et al. 2021), for `arise 
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,13 +53,13 @@ def load_groups(paths: list[Path], seeds_of: str | None = None) -> dict[str, Gro
         check_same_configuration(paths)
         runs = [(seeds_of, path) for path in paths]
         return groups_of(runs)
-    if len({path.resolve() for path in paths}) < len(paths):
-        raise AriseError("a directory is named twice: its runs would count twice; name each once")
+    if twice := [str(p) for i, p in enumerate(paths) if any(p.resolve() == q.resolve() for q in paths[:i])]:
+        raise AriseError(f"'{twice[0]}' is named twice: its runs would count twice; name each directory once")
     runs: list[tuple[str, Path]] = []
     sources: dict[str, set[tuple[Path, str]]] = {}  # label -> the sweep groups or run directories behind it
     several = sum((path / "sweep.json").is_file() for path in paths) > 1
     for path in paths:
-        name_of = path.resolve().name  # `arise plot .` names the directory, not ''
+        name_of = Path(os.path.abspath(path)).name  # `arise plot .` names the directory, not ''; links keep theirs
         if (path / "sweep.json").is_file():
             for name in sweep_runs(path):
                 group = name.rsplit(",seed=", 1)[0]
@@ -74,8 +75,8 @@ def load_groups(paths: list[Path], seeds_of: str | None = None) -> dict[str, Gro
     for label, behind in sources.items():
         if len(behind) > 1:  # pooled as seeds of one configuration unchecked: --seeds-of checks that
             where = ", ".join(sorted(str(path) for path, _ in behind))
-            raise AriseError(f"'{label}' names runs of different directories ({where}): to pool runs trained "
-                             "apart as seeds, give --seeds-of LABEL; else plot them apart")
+            raise AriseError(f"'{label}' names runs of different directories ({where}): rename one of them, or "
+                             "pool run directories trained apart as seeds with --seeds-of LABEL")
     return groups_of(runs)
 
 

@@ -68,6 +68,11 @@ def load(path: str | Path, which: str = LATEST, mmap: bool = False, needs: tuple
         payload = torch.load(file, map_location="cpu", weights_only=True, mmap=mmap)
     except MemoryError:  # not the file's fault: a resume must not go on as if its memory.pt were damaged
         raise
+    except RuntimeError as error:
+        if _out_of_memory(error):  # torch's allocator says so in a RuntimeError
+            raise MemoryError(str(error).splitlines()[0]) from error
+        raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({_reason(error)}); "
+                              "use another checkpoint or retrain") from None
     except Exception as error:  # torch's readers raise anything on garbage: KeyError, IndexError, OSError...
         raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({_reason(error)}); "
                               "use another checkpoint or retrain") from None
@@ -91,6 +96,11 @@ def _failed_checksum(file: Path) -> str | None:
             return archive.testzip()
     except Exception:  # not a zip, or cut short
         return None
+
+
+def _out_of_memory(error: RuntimeError) -> bool:
+    text = str(error).lower()
+    return isinstance(error, torch.OutOfMemoryError) or "can't allocate memory" in text or "not enough memory" in text
 
 
 def _reason(error: BaseException) -> str:

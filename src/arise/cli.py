@@ -176,7 +176,7 @@ def _plot(args: argparse.Namespace) -> None:
 
     paths = [Path(p) for p in args.paths]
     groups = load_groups(paths, args.seeds_of)
-    title = args.title or args.seeds_of or paths[0].resolve().name
+    title = args.title or args.seeds_of or Path(os.path.abspath(paths[0])).name
     out = Path(args.out) if args.out else paths[0] / f"{title}.png"
     if out.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise AriseError(f"--out '{out}': give a .png, .pdf or .svg file")

@@ -187,6 +187,9 @@ def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None, ray_add
               ) -> dict[str, str]:
     """Run every unfinished run of the study; returns each run's outcome (trained, resumed, skipped, diverged, busy)."""
     sweep_dir.mkdir(parents=True, exist_ok=True)
+    for run in study.runs:  # an edited study or a damaged checkpoint stops it before any worker trains
+        if (sweep_dir / run.name).is_dir():
+            status(sweep_dir / run.name, run.config)
     if ray_address is not None:
         from arise.sweep_ray import run_on_ray
 

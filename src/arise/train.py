@@ -152,7 +152,9 @@ class Trainer:
     def _new_memory(self) -> ReplayBuffer:
         c, returns = self.config, {"n_step": self.config.n_step, "gamma": self.config.gamma}
         # numpy reserves the arrays lazily: one bigger than the machine would be killed once it filled up
-        needed, machine = memory_bytes(c.buffer_size, self.obs_dim, self.act_dim, c.prioritized_replay), ram_bytes()
+        # the arrays hold buffer_size transitions, but a run shorter than that only ever touches its steps'
+        used = min(c.buffer_size, c.total_steps)
+        needed, machine = memory_bytes(used, self.obs_dim, self.act_dim, c.prioritized_replay), ram_bytes()
         if needed > machine:
             raise ConfigError(f"buffer_size {c.buffer_size} needs {needed / 1e9:.1f} GB of replay memory for "
                               f"{c.env}, more than this machine's {machine / 1e9:.1f} GB: lower buffer_size")

@@ -103,10 +103,21 @@ def test_an_env_with_image_observations_is_refused_before_a_run_directory(tmp_pa
     assert not any(tmp_path.iterdir())
 
 
-def test_a_replay_memory_bigger_than_the_machine_is_refused_before_a_run_directory(tmp_path, capsys) -> None:
+def test_a_replay_memory_bigger_than_the_machine_is_refused_before_a_run_directory(tmp_path, capsys,
+                                                                                  monkeypatch) -> None:
+    import arise.train
+
+    monkeypatch.setattr(arise.train, "ram_bytes", lambda: 16 * 10**9)  # a 16 GB machine, whatever runs the test
+    # a run long enough to fill a memory bigger than its RAM
+    assert main(["train", "--runs-dir", str(tmp_path), "--set", "buffer_size=1000000000", "--set",
+                 "epochs=100000000"]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert "buffer_size 1000000000 needs 40.0 GB of replay memory for pendulum, more than this machine's 16.0 GB" in err
+    assert err.count("\n") == 1 and list(tmp_path.iterdir()) == []
+    # one that cannot even be reserved (numpy's own MemoryError), whatever the run's length
     assert main(["train", "--runs-dir", str(tmp_path), "--set", "buffer_size=99999999999999"]) == EXIT_USER_ERROR
     err = capsys.readouterr().err
-    assert "buffer_size 99999999999999 needs 4000000.0 GB of replay memory for pendulum, more than this" in err
+    assert "buffer_size 99999999999999 (4000000.0 GB of replay memory for pendulum) cannot be reserved" in err
     assert err.count("\n") == 1 and list(tmp_path.iterdir()) == []
 
 

@@ -158,10 +158,15 @@ class Trainer:
         if needed > machine:
             raise ConfigError(f"buffer_size {c.buffer_size} needs {needed / 1e9:.1f} GB of replay memory for "
                               f"{c.env}, more than this machine's {machine / 1e9:.1f} GB: lower buffer_size")
-        if c.prioritized_replay:
-            return PrioritizedReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim, c.seed + 2, c.per_alpha,
-                                           c.per_epsilon, **returns)
-        return ReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim, seed=c.seed + 2, **returns)
+        try:
+            if c.prioritized_replay:
+                return PrioritizedReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim, c.seed + 2, c.per_alpha,
+                                               c.per_epsilon, **returns)
+            return ReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim, seed=c.seed + 2, **returns)
+        except MemoryError:  # even reserved lazily, the arrays' address space must exist
+            full = memory_bytes(c.buffer_size, self.obs_dim, self.act_dim, c.prioritized_replay)
+            raise ConfigError(f"buffer_size {c.buffer_size} ({full / 1e9:.1f} GB of replay memory for {c.env}) cannot "
+                              "be reserved on this machine: lower buffer_size") from None
 
     # --- run directory ---------------------------------------------------------------------------
     def _open_logs(self, resumed: bool) -> None:

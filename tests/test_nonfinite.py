@@ -60,6 +60,23 @@ for period, env_id in RESET_IDS.items():
         gym.register(env_id, entry_point=lambda period=period, render_mode=None: InfOnReset(
             gym.make("Pendulum-v1", render_mode=render_mode), period))
 
+class InfOnFastReset(gym.Wrapper):
+    """A real Pendulum whose reset reports inf whenever it starts spinning fast: a fault the simulator
+    repeats whenever the same reset is replayed, as a deterministic one would."""
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        if obs[2] > 0.5:
+            obs = obs.copy()
+            obs[0] = np.inf
+        return obs, info
+
+
+FAST_RESET_ID = "arise-test/InfOnFastResetPendulum-v0"
+if FAST_RESET_ID not in gym.registry:
+    gym.register(FAST_RESET_ID, entry_point=lambda render_mode=None: InfOnFastReset(
+        gym.make("Pendulum-v1", render_mode=render_mode)))
+
 TINY = {"env": FAULTY_ID, "epochs": 3, "steps": 100, "warm_up": 50, "batch_size": 16, "actor_layers": [8, 8],
         "critic_layers": [8, 8], "eval_episodes": 1, "plot": "none"}
 
@@ -175,8 +192,8 @@ def test_a_nonfinite_reset_observation_is_counted_and_the_env_reset_again(tmp_pa
     trainer.run()
     stored = len(trainer.memory)
     assert stored == 300 and np.all(np.isfinite(trainer.memory.obs[:stored]))
-    assert trainer.guard.count == 3  # resets 2, 4, 6: the second and third at steps 100, 200, 300
-    assert sum(read_csv(tmp_path / "run" / "metrics.csv")["rollout/nonfinite"]) == 3
+    assert trainer.guard.count == 2  # resets 2 and 4, at steps 100 and 200 (none after the last epoch)
+    assert read_csv(tmp_path / "run" / "metrics.csv")["rollout/nonfinite"] == [0, 1, 1]  # in the epoch it began
 
 
 def test_a_simulator_that_never_resets_finite_stops_with_its_name(tmp_path) -> None:
@@ -208,14 +225,15 @@ def test_an_evaluation_episode_that_is_not_finite_stops_with_the_simulator_named
         env.close()
 
 
-def test_a_stop_at_an_epoch_end_reset_resumes_with_no_rate_for_the_empty_epoch(tmp_path) -> None:
-    run_dir = tmp_path / "run"  # the second reset, the one ending epoch 0, is the bad one: its steps were all run
+def test_a_stop_at_an_epoch_end_reset_keeps_that_epoch_row_and_resumes_with_the_next(tmp_path) -> None:
+    run_dir = tmp_path / "run"  # the second reset, after epoch 0's row and checkpoint, is the bad one
     with pytest.raises(SimulatorError, match="on reset at step 100"):
         Trainer(validate({**TINY, "env": RESET_IDS[2], "max_nonfinite": 0}), run_dir).run()
+    assert read_csv(run_dir / "metrics.csv")["step"] == [100]
     resume(run_dir, ["max_nonfinite=10"])
     metrics = read_csv(run_dir / "metrics.csv")
-    assert metrics["step"] == [100, 200, 300]
-    assert np.isnan(metrics["time/sps"][0]) and all(rate > 0 for rate in metrics["time/sps"][1:])
+    assert metrics["step"] == [100, 200, 300] and all(rate > 0 for rate in metrics["time/sps"])
+    assert not np.isnan(metrics["train/critic_loss"][0])  # epoch 0's row, whole, kept
 
 
 def test_the_random_benchmark_and_exploration_stop_at_a_non_finite_step_with_one_line(tmp_path, capsys) -> None:
@@ -225,3 +243,21 @@ def test_the_random_benchmark_and_exploration_stop_at_a_non_finite_step_with_one
         assert f"{FAULTY_ID} returned a non-finite observation (dims [1]) at step 40 of the random episode" in err
         assert err.count("\n") == 1
         assert not (tmp_path / command / "random.json").exists()  # no averages of NaN written
+
+
+def test_a_stop_at_a_bad_reset_resumes_exactly_after_it(tmp_path) -> None:
+    """The resumed run starts with the reset after the bad one (not the bad one again, counted twice),
+    and counts that reset's observation in the normaliser, as the run that never stopped did."""
+    values = {**TINY, "env": FAST_RESET_ID, "epochs": 6, "algorithm": "td3", "obs_normalization": True,
+              "checkpoint_interval": 1, "save_buffer": True}
+    whole = Trainer(validate({**values, "max_nonfinite": 100}), tmp_path / "whole")
+    whole.run()
+    assert whole.guard.count >= 1  # some reset of the run is bad
+    with pytest.raises(SimulatorError, match="on reset"):
+        Trainer(validate({**values, "max_nonfinite": 0}), tmp_path / "split").run()
+    resume(tmp_path / "split", ["max_nonfinite=100"])
+    split = checkpoint.load(tmp_path / "split")
+    assert split["progress"]["nonfinite"] == whole.guard.count
+    assert split["agent"]["obs_normalizer"]["count"] == whole.agent.stats.count
+    for key in ("train/critic_loss", "eval/mean_return", "rollout/nonfinite"):
+        assert read_csv(tmp_path / "split" / "metrics.csv")[key] == read_csv(tmp_path / "whole" / "metrics.csv")[key]

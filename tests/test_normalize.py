@@ -46,6 +46,6 @@ def test_training_feeds_the_statistics_and_keeps_raw_observations(tmp_path) -> N
                        "eval_episodes": 1})
     trainer = Trainer(config, tmp_path / "run")
     trainer.run()
-    assert trainer.agent.stats.count == 1 + 200 + 2  # the first reset, every step, the reset ending each epoch
+    assert trainer.agent.stats.count == 1 + 200 + 1  # the first reset, every step, the reset between the epochs
     assert trainer.memory.obs[:200, 2].std() > 1.0  # raw angular velocity, not normalised
     assert trainer.agent.stats.normalize(trainer.memory.obs[:200]).std() == pytest.approx(1.0, abs=0.15)

@@ -314,9 +314,9 @@ class Trainer:
         c = self.config
         if resumed:  # replay the reset that began the checkpoint's episode
             self.memory.mark_episode_end()  # with reset: false the memory may end inside that episode
-            rng_state, seed = self.episode_start
+            rng_state, seed, *done = self.episode_start  # checkpoints before the flag: a reset done
             self.env.unwrapped.np_random.bit_generator.state = rng_state
-            self._begin_episode(start_epoch, seed=seed, observe=False)  # its observation is in the statistics
+            self._begin_episode(start_epoch, seed=seed, observe=not (done[0] if done else True))
         else:
             self._begin_episode(start_epoch, seed=c.seed)
         progress = tqdm(total=c.total_steps, initial=self.step, unit="step", disable=None, dynamic_ncols=True)
@@ -365,10 +365,13 @@ class Trainer:
                     self._begin_episode(epoch)
                 else:
                     self.obs = next_obs
-            if c.reset and self.episode_length > 0:  # the report's episodes end with the epoch
+            reset_due = c.reset and self.episode_length > 0  # the report's episodes end with the epoch
+            if reset_due:
                 finished.append(self._end_episode(terminated=False))
                 self.memory.mark_episode_end()
-                self._begin_episode(epoch)
+                # the next reset comes after this epoch's row and checkpoint: a fault in it loses neither,
+                # and a resume from this checkpoint does that reset (it was never done)
+                self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, None, False)
 
             elapsed = time.perf_counter() - epoch_start
             row: dict[str, Any] = {
@@ -397,18 +400,23 @@ class Trainer:
                 self.save_checkpoint(checkpoint.LATEST, epoch + 1)
             if "eval/mean_return" in row and self.on_evaluation is not None:  # after logging: a pruned run keeps it
                 self.on_evaluation(self.step, self.result.evaluations[-1][1])
+            if reset_due and not last:
+                self._begin_episode(epoch + 1)
         progress.close()
 
     def _begin_episode(self, epoch: int, seed: int | None = None, observe: bool = True) -> None:
         while True:
             # Remembered so that a resumed run can replay this very reset (with reset: true checkpoints fall
-            # between episodes; with reset: false the resumed run plays the checkpoint's episode again).
-            self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed)
+            # between episodes; with reset: false the resumed run plays the checkpoint's episode again); the
+            # flag says it was done, its observation counted: a resume replays it without counting it again.
+            self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed, True)
             self.obs, _ = self.env.reset(seed=seed)
             if (field := self.guard.check(self.obs, 0.0)) is None:
                 break
+            seed, observe = None, True  # the next reset is a new one, whatever the caller said of this one
+            # a stop here saves the reset still to do: a resume does it, counts it, and never repeats the bad one
+            self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed, False)
             self._on_nonfinite(f"{field} on reset", epoch)  # counted like a step's; reset again
-            seed = None
         if self.observe is not None and observe:
             self.observe(self.obs)
         self.agent.reset_noise()

@@ -91,6 +91,7 @@ def test_bad_searches_fail_before_any_trial(tmp_path, capsys) -> None:
     for batch in ({"low": 16, "high": 64, "step": 0.5}, {"low": 16, "high": 256.0}):  # 42.5 would fail every trial
         with pytest.raises(ConfigError, match="'batch_size' is a whole-number key"):
             load_search(write_search(tmp_path, space={"batch_size": batch}))
+    assert load_search(write_search(tmp_path, space={"warm_up": {"low": 0, "high": 40, "step": 10.0}}))  # 20.0 fits
     assert main(["tune", write_search(tmp_path), "--out", str(tmp_path / "o"), "--storage", "nosuchdb://x"]) \
         == EXIT_USER_ERROR
     assert "cannot open the study storage" in capsys.readouterr().err

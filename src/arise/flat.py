@@ -163,8 +163,9 @@ def polyak_update(source: nn.Module, target: nn.Module, tau: float) -> None:
 
 def flat_adam(net: nn.Module, lr: float, weight_decay: float = 0.0) -> FlatAdam:
     """Flatten `net`'s parameters and return a FlatAdam over them; weight decay, when given, applies to
-    the weight matrices of its linear layers only, not to biases or batch-norm scales and shifts (as
-    OpenAI Baselines' DDPG keeps its L2 term off biases: decaying a batch-norm scale shrinks a layer)."""
+    the weight matrices of its linear layers only, not to biases or batch-norm scales and shifts
+    (decaying a batch-norm scale shrinks its layer; OpenAI Baselines' DDPG keeps the term off biases, and
+    off its output layer too)."""
     flat = flatten_parameters(net)
     decayed = None
     if weight_decay:

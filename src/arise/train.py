@@ -379,7 +379,8 @@ class Trainer:
                 "time/elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
                 # an epoch of no steps (its steps were all run before a stop) has no rate
                 "time/sps": epoch_steps / elapsed if elapsed > 0 and epoch_steps else float("nan"),
-                "rollout/epoch_reward": epoch_reward, "rollout/reward_per_action": epoch_reward / max(epoch_steps, 1),
+                "rollout/epoch_reward": epoch_reward,
+                "rollout/reward_per_action": epoch_reward / epoch_steps if epoch_steps else float("nan"),
                 "rollout/episodes": len(finished), "rollout/nonfinite": self.guard.count - self.nonfinite_logged,
                 "rollout/average_reward": float(np.mean(self.recent_returns)) if self.recent_returns else float("nan"),
                 "rollout/noise_scale": getattr(self.agent, "noise_scale", float("nan")),

@@ -114,6 +114,15 @@ def _dimension(name: str, spec: Any, source: str) -> Dimension:
     return Dimension(name, low, high, bool(spec.get("log", False)), spec.get("step"))
 
 
+def _whole_samples(dim: Dimension) -> bool:
+    """Whether every value the range can suggest is a whole number: integer bounds, or whole-valued
+    float bounds with a whole-valued step (1000.0 steps of a float range suggest 2000.0, which a
+    whole-number key takes)."""
+    if dim.integer:
+        return True
+    return dim.step is not None and all(float(v).is_integer() for v in (dim.low, dim.high, dim.step))
+
+
 def load_search(path: str | Path) -> Search:
     """Read and check a search file; the base config and every range end and choice are validated."""
     spec = read_json(path, kind="search")
@@ -152,7 +161,7 @@ def load_search(path: str | Path) -> Search:
     search.config({})
     for dim in space:  # a whole-number key searched over fractions would fail every trial it samples
         if not dim.choices and RunConfig.model_fields.get(dim.name) is not None \
-                and RunConfig.model_fields[dim.name].annotation is int and not dim.integer:
+                and RunConfig.model_fields[dim.name].annotation is int and not _whole_samples(dim):
             raise ConfigError(f"{path}: space '{dim.name}' is a whole-number key: give whole numbers for low, high "
                               "and step")
     for dim in space:  # an unknown key or an out-of-range value fails now, not in trial 7

@@ -170,6 +170,13 @@ def test_keep_policies_writes_every_evaluated_policy(tmp_path, capsys) -> None:
     _, latest = load_agent(run, "latest.pt")  # the same weights: both written after the last epoch
     obs = np.array([0.3, -0.2, 0.1], dtype=np.float32)
     np.testing.assert_array_equal(last.act(obs, explore=False), latest.act(obs, explore=False))
+    from arise.log import read_csv
+
+    metrics = read_csv(run / "metrics.csv")  # best.pt and the policy kept at its evaluation: one payload, written twice
+    best_step = int(metrics["step"][int(np.argmax(metrics["eval/mean_return"]))])
+    _, at_best = load_agent(run / "checkpoints" / "policies" / f"step-{best_step}.pt")
+    _, best = load_agent(run, "best.pt")
+    np.testing.assert_array_equal(at_best.act(obs, explore=False), best.act(obs, explore=False))
     capsys.readouterr()
     assert main(["evaluate", str(kept[1]), "--episodes", "1"]) == 0
     assert "over 1 episodes" in capsys.readouterr().out

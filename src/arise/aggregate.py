@@ -49,12 +49,12 @@ def load_groups(paths: list[Path], seeds_of: str | None = None) -> dict[str, Gro
     """Run directories grouped by their sweep group (or alone); a sweep directory expands to its runs.
     With several sweeps their groups are told apart by the sweep directory's name. `seeds_of` pools
     run directories trained apart (long runs) as the seeds of one configuration with that label."""
+    if twice := [str(p) for i, p in enumerate(paths) if any(p.resolve() == q.resolve() for q in paths[:i])]:
+        raise AriseError(f"'{twice[0]}' is named twice: its runs would count twice; name each directory once")
     if seeds_of is not None:
         check_same_configuration(paths)
         runs = [(seeds_of, path) for path in paths]
         return groups_of(runs)
-    if twice := [str(p) for i, p in enumerate(paths) if any(p.resolve() == q.resolve() for q in paths[:i])]:
-        raise AriseError(f"'{twice[0]}' is named twice: its runs would count twice; name each directory once")
     runs: list[tuple[str, Path]] = []
     sources: dict[str, set[tuple[Path, str]]] = {}  # label -> the sweep groups or run directories behind it
     several = sum((path / "sweep.json").is_file() for path in paths) > 1
@@ -105,8 +105,6 @@ def check_same_configuration(paths: list[Path]) -> None:
             raise AriseError(f"'{path}' is not a run directory (config.json and metrics.csv): --seeds-of pools "
                              "run directories")
         configs[path] = {**defaults, **read_run_config(path)}  # a key added since the run started: its default
-    if len({path.resolve() for path in paths}) < len(paths):
-        raise AriseError("a run directory is named twice: each seed counts once; name each run once")
     seeds = [configs[path].get("seed") for path in paths]
     if len(set(seeds)) < len(seeds):
         raise AriseError(f"runs with the same seed cannot be pooled as seeds (seeds {seeds}); drop the repeats")

@@ -68,12 +68,9 @@ def load(path: str | Path, which: str = LATEST, mmap: bool = False, needs: tuple
         payload = torch.load(file, map_location="cpu", weights_only=True, mmap=mmap)
     except MemoryError:  # not the file's fault: a resume must not go on as if its memory.pt were damaged
         raise
-    except RuntimeError as error:
-        if _out_of_memory(error):  # torch's allocator says so in a RuntimeError
-            raise MemoryError(str(error).splitlines()[0]) from error
-        raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({_reason(error)}); "
-                              "use another checkpoint or retrain") from None
     except Exception as error:  # torch's readers raise anything on garbage: KeyError, IndexError, OSError...
+        if isinstance(error, RuntimeError) and _out_of_memory(error):  # torch's allocator says so this way
+            raise MemoryError(str(error).splitlines()[0]) from error
         raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({_reason(error)}); "
                               "use another checkpoint or retrain") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT_VERSION:

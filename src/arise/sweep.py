@@ -110,9 +110,10 @@ def status(run_dir: Path, config: RunConfig) -> str:
     a checkpoint to resume from) or 'new' (none: whatever the directory holds is set aside). An
     unreadable checkpoint stops the sweep: that run's data is left where it is."""
     has_checkpoint = (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).is_file()
-    if (run_dir / DIVERGED).is_file() or has_checkpoint:  # a result: of this study's configuration?
+    diverged = (run_dir / DIVERGED).is_file()
+    if diverged or has_checkpoint:  # a result: of this study's configuration?
         _refuse_other_config(run_dir, config)
-    if (run_dir / DIVERGED).is_file():
+    if diverged:
         return "diverged"
     if not has_checkpoint:
         return "new"

@@ -194,11 +194,11 @@ class Trainer:
         self.env.close()
         self.eval_env.close()
 
-    def save_checkpoint(self, name: str, epoch: int) -> None:
+    def save_checkpoint(self, name: str, epoch: int, payload: dict[str, Any] | None = None) -> None:
         """Everything needed to continue exactly: networks, optimisers, noise, every RNG, counters,
         and the replay memory (in memory.pt) when `save_buffer` is set. A diverged agent is never
-        saved: the checkpoints on disk stay its last healthy ones."""
-        payload = self._payload(epoch)
+        saved: the checkpoints on disk stay its last healthy ones. `payload`: this epoch's, if already built."""
+        payload = dict(payload or self._payload(epoch))  # a copy: the memory stamp below is this file's own
         directory = self.run_dir / checkpoint.CHECKPOINT_DIR
         memory = directory / checkpoint.MEMORY
         if name == checkpoint.LATEST and self.config.save_buffer:
@@ -371,7 +371,7 @@ class Trainer:
                 self.memory.mark_episode_end()
                 # the next reset comes after this epoch's row and checkpoint: a fault in it loses neither,
                 # and a resume from this checkpoint does that reset (it was never done)
-                self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, None, False)
+                self._mark_episode_start(None, done=False)
 
             elapsed = time.perf_counter() - epoch_start
             row: dict[str, Any] = {
@@ -410,19 +410,24 @@ class Trainer:
             # Remembered so that a resumed run can replay this very reset (with reset: true checkpoints fall
             # between episodes; with reset: false the resumed run plays the checkpoint's episode again); the
             # flag says it was done, its observation counted: a resume replays it without counting it again.
-            self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed, True)
+            self._mark_episode_start(seed, done=True)
             self.obs, _ = self.env.reset(seed=seed)
             if (field := self.guard.check(self.obs, 0.0)) is None:
                 break
             seed, observe = None, True  # the next reset is a new one, whatever the caller said of this one
             # a stop here saves the reset still to do: a resume does it, counts it, and never repeats the bad one
-            self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed, False)
+            self._mark_episode_start(seed, done=False)
             self._on_nonfinite(f"{field} on reset", epoch)  # counted like a step's; reset again
         if self.observe is not None and observe:
             self.observe(self.obs)
         self.agent.reset_noise()
         self.episode_return, self.episode_length = 0.0, 0
         self.tracker.start()
+
+    def _mark_episode_start(self, seed: int | None, done: bool) -> None:
+        """What a checkpoint keeps of the current episode's reset: the env's generator before it, its
+        seed, and whether it was done (its observation counted)."""
+        self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed, done)
 
     def _end_episode(self, terminated: bool) -> dict[str, float]:
         self.episodes += 1
@@ -465,12 +470,16 @@ class Trainer:
             tqdm.write(f"warning: {error}; the evaluation at step {self.step} is skipped")
             return {}
         self.result.evaluations.append((self.step, evaluation))
-        if self.config.train and evaluation.mean > self.best_eval:
+        best = self.config.train and evaluation.mean > self.best_eval
+        if best:
             self.best_eval = evaluation.mean
-            self.save_checkpoint(checkpoint.BEST, epoch + 1)
-        if self.config.train and self.config.keep_policies:
-            path = self.run_dir / checkpoint.CHECKPOINT_DIR / "policies" / f"step-{self.step}.pt"
-            checkpoint.save(policy_payload(self._payload(epoch + 1)), path)
+        if best or (self.config.train and self.config.keep_policies):
+            payload = self._payload(epoch + 1)  # once for both files
+            if best:
+                self.save_checkpoint(checkpoint.BEST, epoch + 1, payload)
+            if self.config.keep_policies:
+                path = self.run_dir / checkpoint.CHECKPOINT_DIR / "policies" / f"step-{self.step}.pt"
+                checkpoint.save(policy_payload(payload), path)
         tqdm.write(f"step {self.step}: eval {evaluation.summary()}")
         if self.tensorboard:
             self.tensorboard.histograms(network_tensors(self.agent), self.step)

@@ -159,14 +159,14 @@ def load_search(path: str | Path) -> Search:
                     int(spec.get("trials", 20)), objective, int(spec.get("seed", 0)),
                     int(pruner.get("startup_trials", 5)), int(pruner.get("warmup_evaluations", 1)))
     search.config({})
-    for dim in space:  # a whole-number key searched over fractions would fail every trial it samples
-        if not dim.choices and RunConfig.model_fields.get(dim.name) is not None \
-                and RunConfig.model_fields[dim.name].annotation is int and not _whole_samples(dim):
-            raise ConfigError(f"{path}: space '{dim.name}' is a whole-number key: give whole numbers for low, high "
-                              "and step")
-    for dim in space:  # an unknown key or an out-of-range value fails now, not in trial 7
+    for dim in space:
+        # an unknown key or an out-of-range value fails now, not in trial 7 (validating its ends)...
         for value in dim.choices or [dim.low, dim.high]:
             search.config({dim.name: value})
+        # ...and so does a whole-number key searched over fractions, which would fail every trial it samples
+        if not dim.choices and RunConfig.model_fields[dim.name].annotation is int and not _whole_samples(dim):
+            raise ConfigError(f"{path}: space '{dim.name}' is a whole-number key: give whole numbers for low, high "
+                              "and step")
     return search
 
 

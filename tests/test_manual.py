@@ -12,7 +12,7 @@ from arise.buffers import Batch
 from arise.config import validate
 from arise.flat import FlatAdam, flat_adam, polyak_update
 from arise.manual import twin_backward, twin_forward
-from arise.nets import TwinQCritic, weighted_mse
+from arise.nets import TwinQCritic, squash, weighted_mse
 
 from .test_ddpg import ACT, OBS, random_batch
 
@@ -43,6 +43,29 @@ def sac_by_autograd(agent: SAC, batch: Batch) -> None:
     agent.critic.requires_grad_(True)
     agent.alpha_optimizer.step(-(agent.log_alpha * (log_prob.detach() + agent.target_entropy)).mean())
     polyak_update(agent.critic, agent.critic_target, agent.config.tau)
+
+
+def anchored_sac_by_autograd(agent: SAC, batch: Batch) -> None:
+    """SAC's update with a resume's pull towards the trailing policy (sac.py's docstring), by autograd."""
+    obs, actions, rewards, next_obs, terminated = tensors(batch)
+    with torch.no_grad():
+        next_action, next_log_prob = agent.actor.sample(next_obs)
+        next_q = torch.minimum(*agent.critic_target(next_obs, next_action)) - agent.alpha * next_log_prob
+        target = rewards + agent.config.gamma * (1 - terminated) * next_q
+    agent.critic_optimizer.step(critic_loss(agent, obs, actions, target, None))
+    mean, log_std = agent.actor(obs)
+    noise = torch.randn_like(mean)  # as actor.sample draws it
+    action, log_prob = squash(mean, log_std, log_std.exp(), noise)
+    with torch.no_grad():
+        trailing_mean, trailing_log_std = agent.anchor(obs)
+        trailing = torch.tanh(trailing_mean + trailing_log_std.exp() * noise)
+    pull = agent.config.resume_anchor * (action - trailing).square().sum(1).mean()
+    agent.critic.requires_grad_(False)
+    agent.actor_optimizer.step((agent.alpha * log_prob - torch.minimum(*agent.critic(obs, action))).mean() + pull)
+    agent.critic.requires_grad_(True)
+    agent.alpha_optimizer.step(-(agent.log_alpha * (log_prob.detach() + agent.target_entropy)).mean())
+    polyak_update(agent.critic, agent.critic_target, agent.config.tau)
+    polyak_update(agent.actor, agent.anchor, agent.config.resume_anchor_tau)
 
 
 def td3_by_autograd(agent: TD3, batch: Batch) -> None:
@@ -101,6 +124,24 @@ def test_sac_by_hand_equals_autograd_where_the_log_std_clamp_and_tanh_saturate()
         torch.manual_seed(seed)
         sac_by_autograd(reference, random_batch(32, seed))
     assert_same_networks(by_hand, reference, ("actor", "critic", "critic_target"))
+
+
+def test_sac_with_a_resumes_pull_by_hand_equals_autograd_and_ends_after_its_updates() -> None:
+    config = validate({"algorithm": "sac", **SMALL, "actor_learning_rate": 1e-2, "resume_anchor": 50.0,
+                       "resume_anchor_tau": 0.1})
+    by_hand, reference, free = (SAC(config, OBS, ACT, seed=0) for _ in range(3))
+    for agent in (by_hand, reference):
+        agent.start_anchor(updates=4)
+    for seed in range(4):
+        for update in (by_hand.update, lambda batch: anchored_sac_by_autograd(reference, batch), free.update):
+            torch.manual_seed(seed)  # the same sampling noise for all three
+            update(random_batch(32, seed))
+        if seed < 3:  # the trailing copies move alike; the fourth update releases the pull
+            torch.testing.assert_close(by_hand.anchor.flat_parameters, reference.anchor.flat_parameters,
+                                       rtol=1e-4, atol=1e-5)
+    assert_same_networks(by_hand, reference, ("actor", "critic", "critic_target"))
+    assert by_hand.anchor is None and "anchor" not in by_hand.state_dict()
+    assert (by_hand.actor.flat_parameters - free.actor.flat_parameters).abs().max() > 1e-3  # the pull did pull
 
 
 @pytest.mark.parametrize("importance_weights", [False, True])

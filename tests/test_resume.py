@@ -334,3 +334,28 @@ def test_a_memory_file_too_big_for_this_machine_stops_the_resume_with_the_fix(tm
         resume(tmp_path / "r", ["epochs=4"])
     assert (tmp_path / "r" / "metrics.csv").read_bytes() == metrics  # nothing of the run changed
     assert (tmp_path / "r" / "checkpoints" / "memory.pt").is_file()
+
+
+def test_a_sac_resumed_without_its_memory_is_held_near_a_trailing_policy_exactly_across_resumes(tmp_path,
+                                                                                                capsys) -> None:
+    import shutil
+
+    from arise import checkpoint
+
+    values = {**BASE, "algorithm": "sac", "save_buffer": False, "resume_anchor_updates": 400}
+    train(validate({**values, "epochs": 3}), tmp_path, "r")
+    latest = tmp_path / "r" / "checkpoints" / "latest.pt"
+    assert "anchor" not in checkpoint.load(latest)["agent"]  # trained with its memory: no pull
+    for name in ("split", "whole", "free"):
+        shutil.copytree(tmp_path / "r", tmp_path / name)
+    capsys.readouterr()
+    resume(tmp_path / "split", ["epochs=6", "save_buffer=true"])  # refills 150, then 151 of its 400 pulled updates
+    assert "held near a trailing copy of itself for 400 updates" in capsys.readouterr().out
+    assert checkpoint.load(tmp_path / "split" / "checkpoints" / "latest.pt")["agent"]["anchor_updates_left"] == 249
+    split = resume(tmp_path / "split", ["epochs=9"])  # with its memory now: the pull goes on where it stopped
+    assert "trailing copy" not in capsys.readouterr().out
+    whole = resume(tmp_path / "whole", ["epochs=9", "save_buffer=true"])
+    assert [r["train/actor_loss"] for r in split.history] == [r["train/actor_loss"] for r in whole.history[3:]]
+    assert "anchor" not in checkpoint.load(tmp_path / "whole" / "checkpoints" / "latest.pt")["agent"]  # 450 > 400
+    free = resume(tmp_path / "free", ["epochs=9", "resume_anchor=0"])
+    assert [r["train/actor_loss"] for r in free.history[2:]] != [r["train/actor_loss"] for r in whole.history[2:]]

@@ -123,6 +123,15 @@ class RunConfig(BaseModel):
                                "continue, when --resume finds no replay memory in the checkpoint (at least warm_up, "
                                "at most buffer_size). No size saved a trained SAC humanoid (10k and 100k both fell "
                                "over, docs/results.md): use save_buffer for long runs.")
+    resume_anchor: float = Field(10.0, ge=0, description="SAC, after a resume without the replay memory: weight of a "
+                                 "pull of the policy towards a copy of itself that trails it slowly, so that it cannot "
+                                 "race after the critics' errors on the narrow refilled memory (without it a trained "
+                                 "humanoid fell within ~2k updates, docs/results.md). 0: no pull.")
+    resume_anchor_tau: float = Field(1e-4, gt=0, le=1, description="Polyak rate per update at which the trailing "
+                                     "copy of resume_anchor follows the policy.")
+    resume_anchor_updates: int | None = Field(None, ge=1, description="Updates that resume_anchor's pull lasts "
+                                              "(null: buffer_size, until the memory holds as many new transitions "
+                                              "as the lost one).")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
     precision: Literal["fp32", "bf16"] = Field(
@@ -280,7 +289,8 @@ def read_json(path: str | Path, kind: str = "config") -> dict[str, Any]:
 READ_ONLY_BY = {
     **dict.fromkeys(("epsilon_greedy", "epsilon", "epsilon_decay", "theta", "ou_dt", "dropout"), ("ddpg",)),
     **dict.fromkeys(("policy_delay", "target_noise", "target_noise_clip"), ("td3",)),
-    **dict.fromkeys(("initial_alpha", "alpha_learning_rate", "target_entropy"), ("sac",)),
+    **dict.fromkeys(("initial_alpha", "alpha_learning_rate", "target_entropy", "resume_anchor", "resume_anchor_tau",
+                     "resume_anchor_updates"), ("sac",)),
     **dict.fromkeys(("sigma", "noise_decay", "noise_decay_form", "noise_threshold", "initial_noise_scale"),
                     ("ddpg", "td3")),
 }

@@ -286,6 +286,12 @@ class SquashedGaussianActor(nn.Module):
         action, log_prob = squash(mean, log_std, std, noise)
         return action, log_prob, (activations, raw_log_std, std, noise, action)
 
+    def sample_with(self, obs: torch.Tensor, noise: torch.Tensor, low_precision: bool = False) -> torch.Tensor:
+        """tanh(mean + std * noise): the action this policy takes where another one drew `noise`."""
+        hidden, head = self.layers(low_precision)
+        mean, raw_log_std = head_forward(head, relu_stack_forward(hidden, obs)[-1]).chunk(2, dim=1)
+        return torch.tanh(mean + raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * noise)
+
     def sample_backward(self, trace: tuple, grad_action: torch.Tensor, grad_log_prob: float,
                         low_precision: bool = False) -> list[torch.Tensor]:
         """Gradients of every parameter, in flat order, of a loss with dLoss/daction = grad_action

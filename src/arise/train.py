@@ -37,7 +37,8 @@ from arise.runtime import configure, ram_bytes
 EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
-                     "save_buffer", "keep_policies", "resume_refill", "description",
+                     "save_buffer", "keep_policies", "resume_refill", "resume_anchor", "resume_anchor_tau",
+                     "resume_anchor_updates", "description",
                      "precision",  # precision: arithmetic only
                      "max_nonfinite"}  # a tolerance: what is learnt changes only where the old one stopped the run
 
@@ -257,6 +258,10 @@ class Trainer:
             self.min_memory = max(c.batch_size, c.warm_up, min(c.resume_refill, c.buffer_size))
             print(f"resuming without the replay memory: {self.min_memory} transitions with the policy "
                   "before updates continue")
+            if c.resume_anchor > 0 and hasattr(self.agent, "start_anchor"):
+                updates = c.resume_anchor_updates or c.buffer_size
+                self.agent.start_anchor(updates)
+                print(f"the policy is held near a trailing copy of itself for {updates} updates (resume_anchor)")
         return int(payload["epoch"])
 
     def saved_memory(self, payload: dict[str, Any]) -> dict[str, Any] | None:

@@ -8,6 +8,12 @@ Per update, with a batch (s, a, r, s', terminated) and alpha = exp(log_alpha):
     L_alpha = -mean log_alpha * (log pi(a~|s) + target_entropy)                                           eq. 18
     theta' <- tau * theta + (1 - tau) * theta'                                                            critics only
 Exploration is the policy's own sampling; act(explore=False) returns tanh(mean).
+
+After a resume without the replay memory (ours, start_anchor): L_pi gains
+    resume_anchor * mean_i |a~_i - tanh(mean_bar(s_i) + std_bar(s_i) * noise_i)|^2
+towards a copy of the policy (mean_bar, std_bar; the same noise as a~) that trails it by Polyak averaging at
+resume_anchor_tau per update, for resume_anchor_updates updates. Without it the policy races after the
+critics' errors on the narrow refilled memory: every trained humanoid fell within ~2k updates (docs/results.md).
 """
 
 from __future__ import annotations
@@ -44,7 +50,13 @@ class SAC:
         self.log_alpha = torch.tensor([math.log(config.initial_alpha)], device=self.device, requires_grad=True)
         self.alpha_optimizer = FlatAdam([self.log_alpha], self.log_alpha, lr=config.alpha_learning_rate)
         self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
+        self.anchor: SquashedGaussianActor | None = None  # the trailing policy, while a resume's pull lasts
+        self.anchor_updates_left = 0
         self.begin_epoch(0)
+
+    def start_anchor(self, updates: int) -> None:
+        """Hold the policy near a trailing copy of itself for the next `updates` updates (see above)."""
+        self.anchor, self.anchor_updates_left = target_copy(self.actor), updates
 
     def begin_epoch(self, epoch: int) -> None:
         c = self.config
@@ -91,19 +103,35 @@ class SAC:
         grad_q = torch.stack([first_is_min, ~first_is_min]).float() * (-1.0 / n)  # d/dQ of -mean min(Q1, Q2)
         grad_action, _ = twin_backward(*critic, trace, grad_q, weight_grads=False,
                                        input_columns=slice(obs.shape[1], None))
-        self.actor_optimizer.apply(self.actor.sample_backward(actor_trace, grad_action.float(), alpha.item() / n, low))
+        grad_action = grad_action.float()
+        if self.anchor is not None:  # d/da~ of the pull towards the trailing policy, the same noise
+            trailing = self.anchor.sample_with(obs, actor_trace[3], low)
+            grad_action = grad_action + (2 * self.config.resume_anchor / n) * (action - trailing)
+        self.actor_optimizer.apply(self.actor.sample_backward(actor_trace, grad_action, alpha.item() / n, low))
         self.alpha_optimizer.apply([-(log_prob + self.target_entropy).mean().reshape(1)])  # eq. 18
 
         polyak_update(self.critic, self.critic_target, self.config.tau)
+        if self.anchor is not None:
+            polyak_update(self.actor, self.anchor, self.config.resume_anchor_tau)
+            self.anchor_updates_left -= 1
+            if self.anchor_updates_left == 0:
+                self.anchor = None
         actor_loss = (alpha * log_prob - q_policy.amin(0)).mean()
         values = torch.stack([critic_loss, actor_loss, q[0].mean(), self.alpha[0], -log_prob.mean()]).tolist()
         return dict(zip(("critic_loss", "actor_loss", "q_mean", "alpha", "entropy"), values, strict=True))
 
     def state_dict(self) -> dict[str, Any]:
-        return {**state_dicts(self, PARTS), "log_alpha": self.log_alpha.detach().clone(), "epoch": self.epoch}
+        anchor = {} if self.anchor is None else {"anchor": self.anchor.state_dict(),
+                                                 "anchor_updates_left": self.anchor_updates_left}
+        return {**state_dicts(self, PARTS), "log_alpha": self.log_alpha.detach().clone(), "epoch": self.epoch,
+                **anchor}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         load_state_dicts(self, state, PARTS)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
+        self.anchor = None
+        if "anchor" in state:  # a checkpoint taken while a resume's pull lasted
+            self.start_anchor(int(state["anchor_updates_left"]))
+            self.anchor.load_state_dict(state["anchor"])
         self.begin_epoch(state["epoch"])

@@ -101,3 +101,19 @@ def test_csv_logs_reopened_after_a_kill_never_run_rows_together(tmp_path) -> Non
     path.write_text("epoch,st\n")  # a header cut short
     with pytest.raises(AriseError, match="has no step column"):
         rows_up_to(path, "step", 1)
+
+
+def test_an_evaluation_scores_a_policy_as_a_fresh_simulator_does(tmp_path) -> None:
+    # PyBullet carries solver state across resets: evaluated on one long-lived env, the same policy and
+    # seeds scored differently from one evaluation to the next, and otherwise than `arise evaluate`
+    from arise.envs import make_env
+    from arise.evaluate import evaluate, load_agent
+
+    config = validate({"algorithm": "sac", "env": "humanoid", "epochs": 3, "steps": 200, "warm_up": 10_000,
+                       "actor_layers": [16, 16], "critic_layers": [16, 16], "eval_interval": 1, "eval_episodes": 3,
+                       "plot": "none", "seed": 3})
+    result = train(config, tmp_path, "r")  # all warm-up: the policy never changes
+    scores = [evaluation.returns.tolist() for _, evaluation in result.evaluations]
+    assert len(scores) == 3 and scores[0] == scores[1] == scores[2]
+    agent = load_agent(tmp_path / "r")[1]
+    assert evaluate(agent, make_env("humanoid"), 3, config.seed).returns.tolist() == scores[0]

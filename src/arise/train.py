@@ -128,7 +128,6 @@ class Trainer:
         configure(config.threads)
         seed_everything(config.seed)
         self.env = make_env(config.env)
-        self.eval_env = make_env(config.env)
         self.obs_dim, self.act_dim = space_dims(self.env)
         self.agent = make_algorithm(config.model_copy(update={"device": self.device}), self.obs_dim,
                                     self.act_dim, config.seed)
@@ -145,7 +144,6 @@ class Trainer:
         self.best_eval = float("-inf")
         self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
         self.tracker = EpisodeTracker(make_probe(self.env))
-        self.eval_tracker = EpisodeTracker(make_probe(self.eval_env))
         self.guard = NonFiniteGuard()
         self.nonfinite_logged = 0  # of guard.count, in rows already logged (a first reset's count goes in epoch 0's)
         self.started, self.elapsed_before = time.perf_counter(), 0.0
@@ -193,7 +191,6 @@ class Trainer:
         if self.tensorboard:
             self.tensorboard.close()
         self.env.close()
-        self.eval_env.close()
 
     def save_checkpoint(self, name: str, epoch: int, payload: dict[str, Any] | None = None) -> None:
         """Everything needed to continue exactly: networks, optimisers, noise, every RNG, counters,
@@ -466,14 +463,19 @@ class Trainer:
 
     def _evaluate(self, epoch: int) -> dict[str, float]:
         """This epoch's evaluation row; empty where the simulator spoiled an episode (training goes on)."""
+        # a fresh simulator each time: PyBullet's carries state across resets, and the same policy on the
+        # same seeds scored 1,467 and 1,588 at two evaluations of one run (and otherwise than `arise evaluate`)
+        eval_env = make_env(self.config.env)
         try:
-            evaluation = evaluate(self.agent, self.eval_env, self.config.eval_episodes, self.config.seed,
-                                  self.eval_tracker)
+            evaluation = evaluate(self.agent, eval_env, self.config.eval_episodes, self.config.seed,
+                                  EpisodeTracker(make_probe(eval_env)))
         except SimulatorError as error:
             if not self.config.train:  # evaluating is all this run does
                 raise
             tqdm.write(f"warning: {error}; the evaluation at step {self.step} is skipped")
             return {}
+        finally:
+            eval_env.close()
         self.result.evaluations.append((self.step, evaluation))
         best = self.config.train and evaluation.mean > self.best_eval
         if best:

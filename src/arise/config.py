@@ -121,8 +121,8 @@ class RunConfig(BaseModel):
                                 "any evaluated policy can be exported later, not only best.pt's.")
     resume_refill: int = Field(0, ge=0, description="Transitions gathered with the policy before updates "
                                "continue, when --resume finds no replay memory in the checkpoint (at least warm_up, "
-                               "at most buffer_size). No size saved a trained SAC humanoid (10k and 100k both fell "
-                               "over, docs/results.md): use save_buffer for long runs.")
+                               "at most buffer_size). On its own no size saved a trained SAC humanoid (10k and 100k "
+                               "both fell over, docs/results.md): see resume_anchor; use save_buffer for long runs.")
     resume_anchor: float = Field(10.0, ge=0, description="SAC, after a resume without the replay memory: weight of a "
                                  "pull of the policy towards a copy of itself that trails it slowly, so that it cannot "
                                  "race after the critics' errors on the narrow refilled memory (without it a trained "

@@ -352,6 +352,8 @@ def test_a_sac_resumed_without_its_memory_is_held_near_a_trailing_policy_exactly
     resume(tmp_path / "split", ["epochs=6", "save_buffer=true"])  # refills 150, then 151 of its 400 pulled updates
     assert "held near a trailing copy of itself for 400 updates" in capsys.readouterr().out
     assert checkpoint.load(tmp_path / "split" / "checkpoints" / "latest.pt")["agent"]["anchor_updates_left"] == 249
+    assert main(["status", str(tmp_path / "split")]) == 0
+    assert "held near its trailing copy for 249 more updates" in capsys.readouterr().out
     split = resume(tmp_path / "split", ["epochs=9"])  # with its memory now: the pull goes on where it stopped
     assert "trailing copy" not in capsys.readouterr().out
     whole = resume(tmp_path / "whole", ["epochs=9", "save_buffer=true"])

@@ -341,6 +341,7 @@ def test_a_sac_resumed_without_its_memory_is_held_near_a_trailing_policy_exactly
     import shutil
 
     from arise import checkpoint
+    from arise.policy import export
 
     values = {**BASE, "algorithm": "sac", "save_buffer": False, "resume_anchor_updates": 400}
     train(validate({**values, "epochs": 3}), tmp_path, "r")
@@ -354,6 +355,14 @@ def test_a_sac_resumed_without_its_memory_is_held_near_a_trailing_policy_exactly
     assert checkpoint.load(tmp_path / "split" / "checkpoints" / "latest.pt")["agent"]["anchor_updates_left"] == 249
     assert main(["status", str(tmp_path / "split")]) == 0
     assert "held near its trailing copy for 249 more updates" in capsys.readouterr().out
+    policy = export(tmp_path / "split", tmp_path / "policy.pt", which=checkpoint.LATEST)
+    assert not [key for key in policy["agent"] if "anchor" in key]  # acting never reads the trailing copy
+    shutil.copytree(tmp_path / "split", tmp_path / "off")
+    resume(tmp_path / "off", ["epochs=7", "resume_anchor=0"])  # with its memory: the saved pull turned off
+    assert "anchor" not in checkpoint.load(tmp_path / "off" / "checkpoints" / "latest.pt")["agent"]
+    weights = {**values, "load_weights": True, "weights_path": str(tmp_path / "split"), "epochs": 2}
+    train(validate(weights), tmp_path, "from-weights")  # a new run from its weights: no pull inherited
+    assert "anchor" not in checkpoint.load(tmp_path / "from-weights" / "checkpoints" / "latest.pt")["agent"]
     split = resume(tmp_path / "split", ["epochs=9"])  # with its memory now: the pull goes on where it stopped
     assert "trailing copy" not in capsys.readouterr().out
     whole = resume(tmp_path / "whole", ["epochs=9", "save_buffer=true"])

@@ -130,8 +130,8 @@ class RunConfig(BaseModel):
     resume_anchor_tau: float = Field(1e-4, gt=0, le=1, description="Polyak rate per update at which the trailing "
                                      "copy of resume_anchor follows the policy.")
     resume_anchor_updates: int | None = Field(None, ge=1, description="Updates that resume_anchor's pull lasts "
-                                              "(null: buffer_size, until the memory holds as many new transitions "
-                                              "as the lost one).")
+                                              "from the resume that starts it (null: buffer_size); a later resume "
+                                              "with the memory continues it where it stood.")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
     precision: Literal["fp32", "bf16"] = Field(

@@ -16,7 +16,7 @@ from arise.errors import AriseError
 
 POLICY_KIND = "policy"
 POLICY_PACKAGE = "arise.policies"
-LEARNING_ONLY = ("critic", "optimizer", "target")  # state-dict keys acting never reads
+LEARNING_ONLY = ("critic", "optimizer", "target", "anchor")  # state-dict keys acting never reads
 
 
 def acting_state(agent_state: dict[str, Any]) -> dict[str, Any]:

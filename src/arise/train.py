@@ -112,7 +112,9 @@ def load_agent_weights(agent: Algorithm, path: str, obs_dim: int, act_dim: int) 
         raise CheckpointError(f"checkpoint '{path}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): "
                               "set weights_path to an earlier checkpoint")
     kind = " (a policy file: weights_path needs a run's checkpoint)" if payload.get("kind") == "policy" else ""
-    checkpoint.load_agent_state(agent, payload["agent"], f"checkpoint '{path}'{kind} does not fit this config's "
+    # a resume's pull (SAC's resume_anchor) belongs to the run that resumed, not to one started from its weights
+    state = {key: value for key, value in payload["agent"].items() if not key.startswith("anchor")}
+    checkpoint.load_agent_state(agent, state, f"checkpoint '{path}'{kind} does not fit this config's "
                                 "networks", "use the config it was trained with")
 
 
@@ -250,8 +252,10 @@ class Trainer:
                 print(f"the replay memory of {self.run_dir} does not fit this run ({checkpoint.mismatch(error)}): "
                       "not used")
                 self.memory, memory = self._new_memory(), None  # none of a half-loaded one
+        c = self.config
+        if c.resume_anchor == 0 and hasattr(self.agent, "stop_anchor"):  # a saved pull turned off on this resume
+            self.agent.stop_anchor()
         if memory is None:  # a checkpoint without its memory: gather transitions with the policy before updating
-            c = self.config
             self.min_memory = max(c.batch_size, c.warm_up, min(c.resume_refill, c.buffer_size))
             print(f"resuming without the replay memory: {self.min_memory} transitions with the policy "
                   "before updates continue")

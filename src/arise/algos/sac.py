@@ -58,6 +58,9 @@ class SAC:
         """Hold the policy near a trailing copy of itself for the next `updates` updates (see above)."""
         self.anchor, self.anchor_updates_left = target_copy(self.actor), updates
 
+    def stop_anchor(self) -> None:
+        self.anchor, self.anchor_updates_left = None, 0
+
     def begin_epoch(self, epoch: int) -> None:
         c = self.config
         self.epoch = epoch
@@ -115,7 +118,7 @@ class SAC:
             polyak_update(self.actor, self.anchor, self.config.resume_anchor_tau)
             self.anchor_updates_left -= 1
             if self.anchor_updates_left == 0:
-                self.anchor = None
+                self.stop_anchor()
         actor_loss = (alpha * log_prob - q_policy.amin(0)).mean()
         values = torch.stack([critic_loss, actor_loss, q[0].mean(), self.alpha[0], -log_prob.mean()]).tolist()
         return dict(zip(("critic_loss", "actor_loss", "q_mean", "alpha", "entropy"), values, strict=True))
@@ -130,7 +133,7 @@ class SAC:
         load_state_dicts(self, state, PARTS)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
-        self.anchor = None
+        self.stop_anchor()
         if "anchor" in state:  # a checkpoint taken while a resume's pull lasted
             self.start_anchor(int(state["anchor_updates_left"]))
             self.anchor.load_state_dict(state["anchor"])

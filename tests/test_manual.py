@@ -62,8 +62,7 @@ def anchored_sac_by_autograd(agent: SAC, batch: Batch) -> None:
     pull = agent.config.resume_anchor * (action - trailing).square().sum(1).mean()
     agent.critic.requires_grad_(False)
     agent.actor_optimizer.step((agent.alpha * log_prob - torch.minimum(*agent.critic(obs, action))).mean() + pull)
-    agent.critic.requires_grad_(True)
-    agent.alpha_optimizer.step(-(agent.log_alpha * (log_prob.detach() + agent.target_entropy)).mean())
+    agent.critic.requires_grad_(True)  # the temperature is held while the pull lasts
     polyak_update(agent.critic, agent.critic_target, agent.config.tau)
     polyak_update(agent.actor, agent.anchor, agent.config.resume_anchor_tau)
 
@@ -140,7 +139,10 @@ def test_sac_with_a_resumes_pull_by_hand_equals_autograd_and_ends_after_its_upda
             torch.testing.assert_close(by_hand.anchor.flat_parameters, reference.anchor.flat_parameters,
                                        rtol=1e-4, atol=1e-5)
     assert_same_networks(by_hand, reference, ("actor", "critic", "critic_target"))
+    assert by_hand.log_alpha.item() == reference.log_alpha.item() == 0.0 != free.log_alpha.item()  # initial_alpha 1
     assert by_hand.anchor is None and "anchor" not in by_hand.state_dict()
+    by_hand.update(random_batch(32, 9))
+    assert by_hand.log_alpha.item() != 0.0  # released: the temperature follows eq. 18 again
     assert (by_hand.actor.flat_parameters - free.actor.flat_parameters).abs().max() > 1e-3  # the pull did pull
 
 

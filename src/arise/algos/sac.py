@@ -111,7 +111,8 @@ class SAC:
             trailing = self.anchor.sample_with(obs, actor_trace[3], low)
             grad_action = grad_action + (2 * self.config.resume_anchor / n) * (action - trailing)
         self.actor_optimizer.apply(self.actor.sample_backward(actor_trace, grad_action, alpha.item() / n, low))
-        self.alpha_optimizer.apply([-(log_prob + self.target_entropy).mean().reshape(1)])  # eq. 18
+        if self.anchor is None:  # eq. 18; held while the pull lasts: it holds the spread too, and alpha fell to ~0
+            self.alpha_optimizer.apply([-(log_prob + self.target_entropy).mean().reshape(1)])
 
         polyak_update(self.critic, self.critic_target, self.config.tau)
         if self.anchor is not None:

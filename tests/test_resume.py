@@ -370,24 +370,3 @@ def test_a_sac_resumed_without_its_memory_is_held_near_a_trailing_policy_exactly
     assert "anchor" not in checkpoint.load(tmp_path / "whole" / "checkpoints" / "latest.pt")["agent"]  # 450 > 400
     free = resume(tmp_path / "free", ["epochs=9", "resume_anchor=0"])
     assert [r["train/actor_loss"] for r in free.history[2:]] != [r["train/actor_loss"] for r in whole.history[2:]]
-
-
-def test_a_resumes_refill_adds_each_episodes_noise_to_the_policys_actions_until_the_memory_is_full(tmp_path) -> None:
-    import numpy as np
-
-    from arise.train import Trainer
-
-    trainer = Trainer(validate({**BASE, "algorithm": "sac", "resume_refill_noise": 0.8}), tmp_path)
-    trainer.refilling, trainer.min_memory = True, 5
-    stds = []
-    for _ in range(200):
-        trainer._begin_episode(epoch=0)
-        stds.append(trainer.refill_noise)
-    assert 0 <= min(stds) < 0.1 and 0.7 < max(stds) <= 0.8  # each episode its own std in [0, 0.8]
-    trainer.refill_noise = 0.3
-    noisy = np.array([trainer._refill_action(np.zeros(1, np.float32)) for _ in range(4000)])
-    assert noisy.dtype == np.float32 and abs(noisy.std() - 0.3) < 0.02
-    for _ in range(5):
-        trainer.memory.remember(np.zeros(3), np.zeros(1), 0.0, np.zeros(3), False, False)
-    action = np.full(1, 0.5, np.float32)
-    assert trainer._refill_action(action) is action and not trainer.refilling  # full: the policy's own again

@@ -123,10 +123,6 @@ class RunConfig(BaseModel):
                                "continue, when --resume finds no replay memory in the checkpoint (at least warm_up, "
                                "at most buffer_size). On its own no size saved a trained SAC humanoid (10k and 100k "
                                "both fell over, docs/results.md): see resume_anchor; use save_buffer for long runs.")
-    resume_refill_noise: float = Field(0.5, ge=0, le=2, description="While a resume without the replay memory "
-                                       "refills it: each episode adds Gaussian noise of a std drawn uniformly in "
-                                       "[0, this] to the policy's actions, so that the memory holds stumbles and falls "
-                                       "as well as the policy's own steps. 0: the policy's actions alone.")
     resume_anchor: float = Field(10.0, ge=0, description="SAC, after a resume without the replay memory: weight of a "
                                  "pull of the policy towards a copy of itself that trails it slowly, so that it cannot "
                                  "race after the critics' errors on the narrow refilled memory (without it a trained "

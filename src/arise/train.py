@@ -37,8 +37,8 @@ from arise.runtime import configure, ram_bytes
 EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
-                     "save_buffer", "keep_policies", "resume_refill", "resume_refill_noise", "resume_anchor",
-                     "resume_anchor_tau", "resume_anchor_updates", "description",
+                     "save_buffer", "keep_policies", "resume_refill", "resume_anchor", "resume_anchor_tau",
+                     "resume_anchor_updates", "description",
                      "precision",  # precision: arithmetic only
                      "max_nonfinite"}  # a tolerance: what is learnt changes only where the old one stopped the run
 
@@ -136,8 +136,6 @@ class Trainer:
         if config.load_weights and not resuming:  # a resume's own checkpoint replaces them: their file may be gone
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
         self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
-        self.refilling = False  # a resume without its memory gathers min_memory transitions first
-        self.refill_noise = 0.0  # this refill episode's action noise std
         self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
         self.memory = self._new_memory()
         self.env.action_space.seed(config.seed + 3)
@@ -259,7 +257,6 @@ class Trainer:
             self.agent.stop_anchor()
         if memory is None:  # a checkpoint without its memory: gather transitions with the policy before updating
             self.min_memory = max(c.batch_size, c.warm_up, min(c.resume_refill, c.buffer_size))
-            self.refilling = True
             print(f"resuming without the replay memory: {self.min_memory} transitions with the policy "
                   "before updates continue")
             if c.resume_anchor > 0 and hasattr(self.agent, "start_anchor"):
@@ -346,8 +343,6 @@ class Trainer:
                     action = self.agent.act(self.obs, explore=True)
                     if not np.isfinite(action).all():
                         self._diverged("its policy returned a non-finite action")
-                    if self.refilling:
-                        action = self._refill_action(action)
                 next_obs, reward, terminated, truncated, info = self.env.step(action)
                 self.step += 1
                 if (field := self.guard.check(next_obs, reward)) is not None:
@@ -432,19 +427,8 @@ class Trainer:
         if self.observe is not None and observe:
             self.observe(self.obs)
         self.agent.reset_noise()
-        if self.refilling:
-            self.refill_noise = self.config.resume_refill_noise * self.env.action_space.np_random.uniform()
         self.episode_return, self.episode_length = 0.0, 0
         self.tracker.start()
-
-    def _refill_action(self, action: np.ndarray) -> np.ndarray:
-        """The policy's action plus this refill episode's noise (resume_refill_noise), until the memory
-        holds min_memory transitions."""
-        if len(self.memory) >= self.min_memory:
-            self.refilling = False
-            return action
-        noise = self.refill_noise * self.env.action_space.np_random.standard_normal(action.shape)
-        return np.clip(action + noise, -1.0, 1.0).astype(np.float32)
 
     def _mark_episode_start(self, seed: int | None, done: bool) -> None:
         """What a checkpoint keeps of the current episode's reset: the env's generator before it, its

@@ -275,11 +275,17 @@ class SquashedGaussianActor(nn.Module):
             (flat_view(self, head_source, self.mean.weight, (2 * act_dim, features)),
              flat_view(self, head_source, self.mean.bias, (2 * act_dim,)))
 
-    def sample_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, torch.Tensor, tuple]:
-        """sample(obs) and what sample_backward needs."""
+    def _traced_heads(self, obs: torch.Tensor, low_precision: bool) -> tuple[list[torch.Tensor], torch.Tensor,
+                                                                             torch.Tensor]:
+        """The hidden activations, the mean and the unclamped log-std, by the flattened layers."""
         hidden, head = self.layers(low_precision)
         activations = relu_stack_forward(hidden, obs)
         mean, raw_log_std = head_forward(head, activations[-1]).chunk(2, dim=1)
+        return activations, mean, raw_log_std
+
+    def sample_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+        """sample(obs) and what sample_backward needs."""
+        activations, mean, raw_log_std = self._traced_heads(obs, low_precision)
         log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         std = log_std.exp()
         noise = torch.randn_like(mean)
@@ -288,8 +294,7 @@ class SquashedGaussianActor(nn.Module):
 
     def sample_with(self, obs: torch.Tensor, noise: torch.Tensor, low_precision: bool = False) -> torch.Tensor:
         """tanh(mean + std * noise): the action this policy takes where another one drew `noise`."""
-        hidden, head = self.layers(low_precision)
-        mean, raw_log_std = head_forward(head, relu_stack_forward(hidden, obs)[-1]).chunk(2, dim=1)
+        _, mean, raw_log_std = self._traced_heads(obs, low_precision)
         return torch.tanh(mean + raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * noise)
 
     def sample_backward(self, trace: tuple, grad_action: torch.Tensor, grad_log_prob: float,

@@ -112,10 +112,10 @@ def load_agent_weights(agent: Algorithm, path: str, obs_dim: int, act_dim: int) 
         raise CheckpointError(f"checkpoint '{path}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): "
                               "set weights_path to an earlier checkpoint")
     kind = " (a policy file: weights_path needs a run's checkpoint)" if payload.get("kind") == "policy" else ""
-    # a resume's pull (SAC's resume_anchor) belongs to the run that resumed, not to one started from its weights
-    state = {key: value for key, value in payload["agent"].items() if not key.startswith("anchor")}
-    checkpoint.load_agent_state(agent, state, f"checkpoint '{path}'{kind} does not fit this config's "
+    checkpoint.load_agent_state(agent, payload["agent"], f"checkpoint '{path}'{kind} does not fit this config's "
                                 "networks", "use the config it was trained with")
+    if hasattr(agent, "stop_anchor"):  # a resume's pull (SAC's resume_anchor) belongs to the run that resumed
+        agent.stop_anchor()
 
 
 class Trainer:

@@ -261,3 +261,37 @@ def test_a_stop_at_a_bad_reset_resumes_exactly_after_it(tmp_path) -> None:
     assert split["agent"]["obs_normalizer"]["count"] == whole.agent.stats.count
     for key in ("train/critic_loss", "eval/mean_return", "rollout/nonfinite"):
         assert read_csv(tmp_path / "split" / "metrics.csv")[key] == read_csv(tmp_path / "whole" / "metrics.csv")[key]
+
+
+RUNAWAY = {"env": "Pendulum-v1", "algorithm": "sac", "epochs": 70, "steps": 20, "warm_up": 100, "batch_size": 16,
+           "actor_layers": [8, 8], "critic_layers": [8, 8], "eval_episodes": 1, "eval_interval": 60,
+           "checkpoint_interval": 60, "plot": "none", "critic_loss_limit": 4}
+
+
+def run_with_critics_scaled_at_60(run_dir, **changes) -> Trainer:
+    """A SAC run whose critics' weights are multiplied by 30 after the checkpoint at epoch 60, so that
+    their TD errors run away as a diverging update's would (the loss goes up by orders of magnitude)."""
+    holder: dict[str, Trainer] = {}
+
+    def scale(step: int, evaluation) -> None:
+        with torch.no_grad():
+            for parameter in holder["trainer"].agent.critic.parameters():
+                parameter.mul_(30.0)
+
+    holder["trainer"] = Trainer(validate({**RUNAWAY, **changes}), run_dir, scale)
+    return holder["trainer"]
+
+
+def test_critics_running_away_stop_the_run_before_the_next_checkpoint(tmp_path) -> None:
+    trainer = run_with_critics_scaled_at_60(tmp_path / "run")
+    stop = (r"diverged at step 1220: its critic loss rose to .* times the median .* of the previous 50 epochs "
+            r"\(critic_loss_limit 4\); .*latest.pt\) is kept")
+    with pytest.raises(DivergedError, match=stop):
+        trainer.run()
+    assert checkpoint.load(tmp_path / "run")["step"] == 1200  # the checkpoint before the critics broke
+    losses = read_csv(tmp_path / "run" / "metrics.csv")["train/critic_loss"]
+    assert len(losses) == 61 and losses[-1] > 4 * float(np.median(losses[-51:-1]))  # the stopping epoch is logged
+    healthy = Trainer(validate(RUNAWAY), tmp_path / "healthy").run()  # the same run untouched: never stopped
+    assert healthy.history[-1]["step"] == 1400
+    unchecked = run_with_critics_scaled_at_60(tmp_path / "unchecked", critic_loss_limit=0).run()  # off: it goes on
+    assert unchecked.history[-1]["step"] == 1400

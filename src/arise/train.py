@@ -36,11 +36,12 @@ from arise.runtime import configure, ram_bytes
 # (which may stop the run by raising).
 EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
+CRITIC_LOSS_WINDOW = 50  # epochs whose median critic loss critic_loss_limit compares an epoch's with
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
                      "save_buffer", "keep_policies", "resume_refill", "resume_anchor", "resume_anchor_tau",
                      "resume_anchor_updates", "description",
                      "precision",  # precision: arithmetic only
-                     "max_nonfinite"}  # a tolerance: what is learnt changes only where the old one stopped the run
+                     "max_nonfinite", "critic_loss_limit"}  # tolerances: what is learnt changes only where they stop it
 
 
 @dataclass
@@ -145,6 +146,7 @@ class Trainer:
         self.episodes = 0
         self.best_eval = float("-inf")
         self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
+        self.critic_losses: deque[float] = deque(maxlen=CRITIC_LOSS_WINDOW)  # not checkpointed: afresh on resume
         self.tracker = EpisodeTracker(make_probe(self.env))
         self.guard = NonFiniteGuard()
         self.nonfinite_logged = 0  # of guard.count, in rows already logged (a first reset's count goes in epoch 0's)
@@ -400,6 +402,7 @@ class Trainer:
                 row.update(self._evaluate(epoch))
             self._log(row)
             self.nonfinite_logged = self.guard.count
+            self._watch_critic_loss(row.get("train/critic_loss"))  # before this epoch's checkpoint
             progress.update(c.steps)
             progress.set_postfix(ret=f"{row['rollout/average_reward']:.1f}", sps=f"{row['time/sps']:.0f}",
                                  refresh=False)
@@ -454,11 +457,25 @@ class Trainer:
                 f"{self.step}); the run stopped with its logs and checkpoint kept; to tolerate more: arise train "
                 f"--resume {self.run_dir} --set max_nonfinite={2 * self.config.max_nonfinite + 10}")
 
-    def _diverged(self, what: str) -> None:
+    def _diverged(self, what: str, fix: str = "start a new run with lower learning rates or reward_multiply") -> None:
         latest = self.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST
         kept = f"its last checkpoint ({latest}) is kept" if latest.is_file() else "no checkpoint was written"
         raise DivergedError(f"the agent diverged at step {self.step}: {what}; nothing of it was saved and {kept}; "
-                            "start a new run with lower learning rates or reward_multiply")
+                            f"{fix}")
+
+    def _watch_critic_loss(self, loss: float | None) -> None:
+        """Stop a run whose critics run away (critic_loss_limit): on a narrow memory SAC's went from ~2.5
+        to 40 in 20 epochs, and the next checkpoint would have replaced the last healthy one."""
+        limit = self.config.critic_loss_limit
+        if not limit or loss is None or not np.isfinite(loss):
+            return
+        if len(self.critic_losses) == CRITIC_LOSS_WINDOW:
+            median = float(np.median(self.critic_losses))
+            if loss > limit * median:
+                self._diverged(f"its critic loss rose to {loss:.3g}, {loss / median:.1f} times the median {median:.3g} "
+                               f"of the previous {CRITIC_LOSS_WINDOW} epochs (critic_loss_limit {limit:g})",
+                               "resume from there with other settings, or with --set critic_loss_limit=0 to go on")
+        self.critic_losses.append(loss)
 
     def _learning_rates(self) -> dict[str, float]:
         optimizers = {"actor": getattr(self.agent, "actor_optimizer", None),

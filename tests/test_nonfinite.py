@@ -1,5 +1,7 @@
 """The NaN/inf guard: bad transitions never reach the memory, and a persistent fault stops the run cleanly."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -263,35 +265,52 @@ def test_a_stop_at_a_bad_reset_resumes_exactly_after_it(tmp_path) -> None:
         assert read_csv(tmp_path / "split" / "metrics.csv")[key] == read_csv(tmp_path / "whole" / "metrics.csv")[key]
 
 
-RUNAWAY = {"env": "Pendulum-v1", "algorithm": "sac", "epochs": 70, "steps": 20, "warm_up": 100, "batch_size": 16,
-           "actor_layers": [8, 8], "critic_layers": [8, 8], "eval_episodes": 1, "eval_interval": 60,
-           "checkpoint_interval": 60, "plot": "none", "critic_loss_limit": 4}
+RUNAWAY = {"env": "Pendulum-v1", "algorithm": "sac", "epochs": 25, "steps": 20, "warm_up": 100, "batch_size": 16,
+           "actor_layers": [8, 8], "critic_layers": [8, 8], "eval_episodes": 1, "eval_interval": 1,
+           "checkpoint_interval": 1, "keep_policies": True, "plot": "none", "critic_loss_limit": 4}
 
 
-def run_with_critics_scaled_at_60(run_dir, **changes) -> Trainer:
-    """A SAC run whose critics' weights are multiplied by 30 after the checkpoint at epoch 60, so that
+def run_with_critics_scaled_at_400(run_dir, **changes) -> Trainer:
+    """A SAC run whose critics' weights are multiplied by 30 after the checkpoint at step 400, so that
     their TD errors run away as a diverging update's would (the loss goes up by orders of magnitude)."""
     holder: dict[str, Trainer] = {}
 
     def scale(step: int, evaluation) -> None:
-        with torch.no_grad():
-            for parameter in holder["trainer"].agent.critic.parameters():
-                parameter.mul_(30.0)
+        if step == 400:
+            with torch.no_grad():
+                for parameter in holder["trainer"].agent.critic.parameters():
+                    parameter.mul_(30.0)
 
     holder["trainer"] = Trainer(validate({**RUNAWAY, **changes}), run_dir, scale)
     return holder["trainer"]
 
 
-def test_critics_running_away_stop_the_run_before_the_next_checkpoint(tmp_path) -> None:
-    trainer = run_with_critics_scaled_at_60(tmp_path / "run")
-    stop = (r"diverged at step 1220: its critic loss rose to .* times the median .* of the previous 50 epochs "
-            r"\(critic_loss_limit 4\); .*latest.pt\) is kept")
+def test_critics_running_away_stop_the_run_before_its_evaluation_and_checkpoint(tmp_path, monkeypatch) -> None:
+    import arise.train
+
+    monkeypatch.setattr(arise.train, "CRITIC_LOSS_WINDOW", 10)  # 15 epochs with updates before step 400
+    trainer = run_with_critics_scaled_at_400(tmp_path / "run")
+    stop = (r"diverged at step 420: its critic loss rose to .* times the median .* of the previous 10 epochs "
+            r"\(critic_loss_limit 4\); .*latest.pt\) is kept; a resume with its memory repeats")
     with pytest.raises(DivergedError, match=stop):
         trainer.run()
-    assert checkpoint.load(tmp_path / "run")["step"] == 1200  # the checkpoint before the critics broke
-    losses = read_csv(tmp_path / "run" / "metrics.csv")["train/critic_loss"]
-    assert len(losses) == 61 and losses[-1] > 4 * float(np.median(losses[-51:-1]))  # the stopping epoch is logged
+    checkpoints = tmp_path / "run" / "checkpoints"
+    assert checkpoint.load(checkpoints / "latest.pt")["step"] == 400  # the checkpoint before the critics broke
+    assert checkpoint.load(checkpoints / "best.pt")["step"] <= 400  # not evaluated, so never the best
+    kept = {path.name for path in (checkpoints / "policies").iterdir()}
+    assert "step-400.pt" in kept and "step-420.pt" not in kept  # no policy file of the diverging agent
+    metrics = read_csv(tmp_path / "run" / "metrics.csv")
+    losses = metrics["train/critic_loss"]
+    assert metrics["step"][-1] == 420 and losses[-1] > 4 * float(np.median(losses[-11:-1]))  # logged, for the record
+    assert math.isnan(metrics["eval/mean_return"][-1])
     healthy = Trainer(validate(RUNAWAY), tmp_path / "healthy").run()  # the same run untouched: never stopped
-    assert healthy.history[-1]["step"] == 1400
-    unchecked = run_with_critics_scaled_at_60(tmp_path / "unchecked", critic_loss_limit=0).run()  # off: it goes on
-    assert unchecked.history[-1]["step"] == 1400
+    assert healthy.history[-1]["step"] == 500
+    unchecked = run_with_critics_scaled_at_400(tmp_path / "unchecked", critic_loss_limit=0).run()  # off: it goes on
+    assert unchecked.history[-1]["step"] == 500
+
+
+def test_a_critic_loss_limit_at_or_below_one_is_refused() -> None:
+    from arise.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"critic_loss_limit.*0 \(off\) or above 1"):
+        validate({**RUNAWAY, "critic_loss_limit": 0.5})

@@ -169,6 +169,13 @@ class RunConfig(BaseModel):
             raise ValueError("every layer needs at least one unit")
         return layers
 
+    @field_validator("critic_loss_limit")
+    @classmethod
+    def _limit_above_one(cls, limit: float) -> float:
+        if 0 < limit <= 1:
+            raise ValueError("a multiple of the recent median critic loss: 0 (off) or above 1, e.g. 4")
+        return limit
+
     @field_validator("lr_decay_milestones")
     @classmethod
     def _sorted_milestones(cls, milestones: list[int]) -> list[int]:

@@ -22,7 +22,7 @@ class SimulatorError(AriseError):
 
 
 class DivergedError(AriseError):
-    """The agent's weights or actions became NaN or infinite."""
+    """The agent's weights or actions became NaN or infinite, or its critic loss ran away (critic_loss_limit)."""
 
 
 class RunBusyError(AriseError):

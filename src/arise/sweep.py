@@ -106,7 +106,8 @@ def load_study(path: str | Path) -> Study:
 
 
 def status(run_dir: Path, config: RunConfig) -> str:
-    """'done', 'diverged' (stopped for good: a resume would diverge again, bit for bit), 'partial' (has
+    """'done', 'diverged' (stopped for good: a resume would diverge again, bit for bit, or run on unchecked
+    past a critic_loss_limit stop), 'partial' (has
     a checkpoint to resume from) or 'new' (none: whatever the directory holds is set aside). An
     unreadable checkpoint stops the sweep: that run's data is left where it is."""
     has_checkpoint = (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).is_file()

@@ -396,13 +396,16 @@ class Trainer:
                 **{f"train/{k}": v / updates for k, v in losses.items()},
                 **self._learning_rates(),
             }
+            if (runaway := self._critic_runaway(row.get("train/critic_loss"))) is not None:
+                self._log(row)  # the epoch's row, for the record; no evaluation (best.pt, kept policies), no checkpoint
+                self._diverged(runaway, "a resume with its memory repeats the same updates: resume with other settings "
+                                        "(or from best.pt), or with --set critic_loss_limit=0 to go on")
             last = epoch == c.epochs - 1
             evaluated = bool(c.eval_interval and (epoch + 1) % c.eval_interval == 0) or last
             if evaluated:
                 row.update(self._evaluate(epoch))
             self._log(row)
             self.nonfinite_logged = self.guard.count
-            self._watch_critic_loss(row.get("train/critic_loss"))  # before this epoch's checkpoint
             progress.update(c.steps)
             progress.set_postfix(ret=f"{row['rollout/average_reward']:.1f}", sps=f"{row['time/sps']:.0f}",
                                  refresh=False)
@@ -463,19 +466,22 @@ class Trainer:
         raise DivergedError(f"the agent diverged at step {self.step}: {what}; nothing of it was saved and {kept}; "
                             f"{fix}")
 
-    def _watch_critic_loss(self, loss: float | None) -> None:
-        """Stop a run whose critics run away (critic_loss_limit): on a narrow memory SAC's went from ~2.5
-        to 40 in 20 epochs, and the next checkpoint would have replaced the last healthy one."""
+    def _critic_runaway(self, loss: float | None) -> str | None:
+        """What stops a run whose critics run away (critic_loss_limit), else None; checked before the
+        epoch's evaluation and checkpoint: on a narrow memory SAC's went from ~2.5 to 40 in 20 epochs, and
+        the next checkpoint would have replaced the last healthy one. Blind for the first 50 epochs with
+        updates of a run and of each resume (the window is not checkpointed)."""
         limit = self.config.critic_loss_limit
-        if not limit or loss is None or not np.isfinite(loss):
-            return
+        if not limit or loss is None or np.isnan(loss):
+            return None
         if len(self.critic_losses) == CRITIC_LOSS_WINDOW:
             median = float(np.median(self.critic_losses))
-            if loss > limit * median:
-                self._diverged(f"its critic loss rose to {loss:.3g}, {loss / median:.1f} times the median {median:.3g} "
-                               f"of the previous {CRITIC_LOSS_WINDOW} epochs (critic_loss_limit {limit:g})",
-                               "resume from there with other settings, or with --set critic_loss_limit=0 to go on")
-        self.critic_losses.append(loss)
+            if loss > limit * median:  # inf included
+                return (f"its critic loss rose to {loss:.3g}, {loss / median:.1f} times the median {median:.3g} of "
+                        f"the previous {CRITIC_LOSS_WINDOW} epochs (critic_loss_limit {limit:g})")
+        if np.isfinite(loss):
+            self.critic_losses.append(loss)
+        return None
 
     def _learning_rates(self) -> dict[str, float]:
         optimizers = {"actor": getattr(self.agent, "actor_optimizer", None),

@@ -7,7 +7,7 @@
 The transitions [FIRST, LAST) of each range; SUBSET: that many of them drawn at random (seed 0), 0 for
 all; KEY=VALUE: config settings changed for the probe (tau, critic_learning_rate, resume_anchor...).
 """
-import sys, time
+import os, sys, time
 import numpy as np, torch
 from arise import checkpoint
 from arise.algos import make_algorithm
@@ -17,7 +17,8 @@ from arise.config import RunConfig
 torch.set_num_threads(1)
 torch.set_flush_denormal(True)
 memory_path, ranges, mode, updates = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
-p = checkpoint.load("runs-shared/sac-humanoid/checkpoints/latest.pt")
+# the 2,100k checkpoint: runs-shared/sac-humanoid's latest.pt when these logs ran (commit 8405893), now in git history
+p = checkpoint.load(os.environ.get("CHECKPOINT", "/tmp/exp/merged/sac-humanoid/checkpoints/latest.pt"))
 changes = {k: float(v) for k, v in (a.split("=") for a in sys.argv[6:])}
 config = RunConfig.model_validate({**p["config"], **changes})
 agent = make_algorithm(config, p["obs_dim"], p["act_dim"], seed=0)

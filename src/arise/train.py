@@ -467,9 +467,10 @@ class Trainer:
                             f"{fix}")
 
     def _critic_runaway(self, loss: float | None) -> str | None:
-        """What stops a run whose critics run away (critic_loss_limit), else None; checked before the
-        epoch's evaluation and checkpoint: on a narrow memory SAC's went from ~2.5 to 40 in 20 epochs, and
-        the next checkpoint would have replaced the last healthy one. Blind for the first 50 epochs with
+        """What stops a run whose critics run away (critic_loss_limit), else None, adding a finite loss
+        that passes to the window it compares with; checked before the epoch's evaluation and checkpoint:
+        on a narrow memory SAC's went from ~2.5 to 40 in 20 epochs, and the next checkpoint would have
+        replaced the last healthy one. Blind for the first 50 epochs with
         updates of a run and of each resume (the window is not checkpointed)."""
         limit = self.config.critic_loss_limit
         if not limit or loss is None or np.isnan(loss):

@@ -314,3 +314,22 @@ def test_a_critic_loss_limit_at_or_below_one_is_refused() -> None:
 
     with pytest.raises(ConfigError, match=r"critic_loss_limit.*0 \(off\) or above 1"):
         validate({**RUNAWAY, "critic_loss_limit": 0.5})
+
+
+def test_an_infinite_epoch_critic_loss_counts_as_a_runaway_and_a_nan_one_is_passed_over() -> None:
+    from collections import deque
+    from types import SimpleNamespace
+
+    from arise.train import CRITIC_LOSS_WINDOW
+
+    check = SimpleNamespace(config=SimpleNamespace(critic_loss_limit=4.0),
+                            critic_losses=deque(maxlen=CRITIC_LOSS_WINDOW))
+    assert Trainer._critic_runaway(check, math.inf) is None  # the window is not full yet: blind, and inf not kept
+    for _ in range(CRITIC_LOSS_WINDOW):
+        assert Trainer._critic_runaway(check, 1.0) is None
+    assert Trainer._critic_runaway(check, math.nan) is None  # an epoch with no finite mean: nothing to compare
+    assert len(check.critic_losses) == CRITIC_LOSS_WINDOW and not any(map(math.isnan, check.critic_losses))
+    assert "rose to inf" in Trainer._critic_runaway(check, math.inf)
+    assert Trainer._critic_runaway(check, 3.9) is None  # under 4 x the median 1.0, and it joins the window
+    assert check.critic_losses[-1] == 3.9
+    assert "4.1 times the median 1" in Trainer._critic_runaway(check, 4.1)

@@ -285,12 +285,9 @@ def run_with_critics_scaled_at_400(run_dir, **changes) -> Trainer:
     return holder["trainer"]
 
 
-def test_critics_running_away_stop_the_run_before_its_evaluation_and_checkpoint(tmp_path, monkeypatch) -> None:
-    import arise.train
-
-    monkeypatch.setattr(arise.train, "CRITIC_LOSS_WINDOW", 10)  # 15 epochs with updates before step 400
-    trainer = run_with_critics_scaled_at_400(tmp_path / "run")
-    stop = (r"diverged at step 420: its critic loss rose to .* times the median .* of the previous 10 epochs "
+def test_critics_running_away_stop_the_run_before_its_evaluation_and_checkpoint(tmp_path) -> None:
+    trainer = run_with_critics_scaled_at_400(tmp_path / "run")  # 16 epochs with updates by step 400
+    stop = (r"diverged at step 420: its critic loss rose to .* times the median .* of the previous 16 epochs "
             r"\(critic_loss_limit 4\); .*latest.pt\) is kept; a resume with its memory repeats")
     with pytest.raises(DivergedError, match=stop):
         trainer.run()
@@ -320,16 +317,19 @@ def test_an_infinite_epoch_critic_loss_counts_as_a_runaway_and_a_nan_one_is_pass
     from collections import deque
     from types import SimpleNamespace
 
-    from arise.train import CRITIC_LOSS_WINDOW
+    from arise.train import CRITIC_LOSS_MIN_EPOCHS, CRITIC_LOSS_WINDOW
 
     check = SimpleNamespace(config=SimpleNamespace(critic_loss_limit=4.0),
                             critic_losses=deque(maxlen=CRITIC_LOSS_WINDOW))
-    assert Trainer._critic_runaway(check, math.inf) is None  # the window is not full yet: blind, and inf not kept
+    assert Trainer._critic_runaway(check, math.inf) is None  # too few epochs yet: blind, and inf not kept
+    for _ in range(CRITIC_LOSS_MIN_EPOCHS - 1):
+        assert Trainer._critic_runaway(check, 1.0) is None
+    assert Trainer._critic_runaway(check, 9.0) is None  # still one epoch short of a window to compare with
+    assert "rose to inf" in Trainer._critic_runaway(check, math.inf)  # 10 epochs: median 1.0
     for _ in range(CRITIC_LOSS_WINDOW):
         assert Trainer._critic_runaway(check, 1.0) is None
     assert Trainer._critic_runaway(check, math.nan) is None  # an epoch with no finite mean: nothing to compare
     assert len(check.critic_losses) == CRITIC_LOSS_WINDOW and not any(map(math.isnan, check.critic_losses))
-    assert "rose to inf" in Trainer._critic_runaway(check, math.inf)
     assert Trainer._critic_runaway(check, 3.9) is None  # under 4 x the median 1.0, and it joins the window
     assert check.critic_losses[-1] == 3.9
-    assert "4.1 times the median 1" in Trainer._critic_runaway(check, 4.1)
+    assert "4.1 times the median 1 of the previous 50 epochs" in Trainer._critic_runaway(check, 4.1)

@@ -144,10 +144,10 @@ class RunConfig(BaseModel):
         "BF16 CPUs: ~3x faster matrix products); weights, optimiser, output layers, losses and acting stay "
         "float32.")
     critic_loss_limit: float = Field(0.0, ge=0, description="Stop the run when an epoch's mean critic loss exceeds "
-                                     "this many times the median of the previous 50 epochs' (counted afresh after "
-                                     "each resume), before the diverging agent overwrites the last checkpoint; 0: "
-                                     "never. Healthy SAC humanoid runs stayed under 2.3x; every divergence seen "
-                                     "passed 4x within ~1-13 epochs of 3x (docs/results.md).")
+                                     "this many times the median of the previous 50 epochs' (from 10 on; counted "
+                                     "afresh after each resume), before the diverging agent overwrites the last "
+                                     "checkpoint; 0: never. Healthy SAC humanoid runs stayed under 2.3x; every "
+                                     "divergence seen passed 4x within ~1-13 epochs of 3x (docs/results.md).")
     max_nonfinite: int = Field(10, ge=0, description="NaN/inf observations or rewards tolerated (each "
                                "dropped, the env reset) before the run stops.")
 

@@ -37,6 +37,7 @@ from arise.runtime import configure, ram_bytes
 EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 CRITIC_LOSS_WINDOW = 50  # epochs whose median critic loss critic_loss_limit compares an epoch's with
+CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's critics ran away 30 epochs in
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
                      "save_buffer", "keep_policies", "resume_refill", "resume_anchor", "resume_anchor_tau",
                      "resume_anchor_updates", "random_action_share", "description",
@@ -471,16 +472,16 @@ class Trainer:
         """What stops a run whose critics run away (critic_loss_limit), else None, adding a finite loss
         that passes to the window it compares with; checked before the epoch's evaluation and checkpoint:
         on a narrow memory SAC's went from ~2.5 to 40 in 20 epochs, and the next checkpoint would have
-        replaced the last healthy one. Blind for the first 50 epochs with
-        updates of a run and of each resume (the window is not checkpointed)."""
+        replaced the last healthy one. Blind for the first 10 epochs with updates of a run and of each
+        resume (the window is not checkpointed: a memory-less resume's loss starts far from its last)."""
         limit = self.config.critic_loss_limit
         if not limit or loss is None or np.isnan(loss):
             return None
-        if len(self.critic_losses) == CRITIC_LOSS_WINDOW:
+        if (epochs := len(self.critic_losses)) >= CRITIC_LOSS_MIN_EPOCHS:
             median = float(np.median(self.critic_losses))
             if loss > limit * median:  # inf included
                 return (f"its critic loss rose to {loss:.3g}, {loss / median:.1f} times the median {median:.3g} of "
-                        f"the previous {CRITIC_LOSS_WINDOW} epochs (critic_loss_limit {limit:g})")
+                        f"the previous {epochs} epochs (critic_loss_limit {limit:g})")
         if np.isfinite(loss):
             self.critic_losses.append(loss)
         return None

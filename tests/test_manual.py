@@ -29,14 +29,18 @@ def critic_loss(agent, obs, actions, target, weights) -> torch.Tensor:
 
 
 def sac_by_autograd(agent: SAC, batch: Batch) -> None:
-    """SAC's update as the paper writes it (eqs. 3, 5, 7, 18), differentiated by autograd."""
+    """SAC's update as the paper writes it (eqs. 3, 5, 7, 18), differentiated by autograd; with
+    critic_conservatism c each critic's loss adds c * (mean Q(s', a' ~ pi) - mean Q(s, a))."""
     obs, actions, rewards, next_obs, terminated = tensors(batch)
     weights = None if batch.weights is None else torch.from_numpy(batch.weights)
     with torch.no_grad():
         next_action, next_log_prob = agent.actor.sample(next_obs)
         next_q = torch.minimum(*agent.critic_target(next_obs, next_action)) - agent.alpha * next_log_prob
         target = rewards + agent.config.gamma * (1 - terminated) * next_q
-    agent.critic_optimizer.step(critic_loss(agent, obs, actions, target, weights))
+    loss = critic_loss(agent, obs, actions, target, weights)
+    if c := agent.config.critic_conservatism:
+        loss = loss + c * (sum(agent.critic(next_obs, next_action)) - sum(agent.critic(obs, actions))).mean()
+    agent.critic_optimizer.step(loss)
     action, log_prob = agent.actor.sample(obs)
     agent.critic.requires_grad_(False)
     agent.actor_optimizer.step((agent.alpha * log_prob - torch.minimum(*agent.critic(obs, action))).mean())
@@ -93,9 +97,10 @@ def assert_same_networks(ours, reference, names) -> None:
                                    rtol=1e-4, atol=1e-5, msg=name)
 
 
-@pytest.mark.parametrize("importance_weights", [False, True])
-def test_sac_by_hand_equals_sac_by_autograd(importance_weights: bool) -> None:
-    config = validate({"algorithm": "sac", **SMALL, "actor_learning_rate": 1e-2, "alpha_learning_rate": 1e-2})
+@pytest.mark.parametrize(("importance_weights", "conservatism"), [(False, 0.0), (True, 0.0), (False, 2.0), (True, 2.0)])
+def test_sac_by_hand_equals_sac_by_autograd(importance_weights: bool, conservatism: float) -> None:
+    config = validate({"algorithm": "sac", **SMALL, "actor_learning_rate": 1e-2, "alpha_learning_rate": 1e-2,
+                       "critic_conservatism": conservatism})
     by_hand, reference = SAC(config, OBS, ACT, seed=0), SAC(config, OBS, ACT, seed=0)  # identical initial weights
     weights = np.random.default_rng(0).uniform(0.1, 1.0, 32).astype(np.float32) if importance_weights else None
     for seed in range(4):

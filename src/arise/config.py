@@ -137,6 +137,10 @@ class RunConfig(BaseModel):
     resume_anchor_updates: int | None = Field(None, ge=1, description="Updates that resume_anchor's pull lasts "
                                               "from the resume that starts it (null: buffer_size); a later resume "
                                               "with the memory continues it where it stood.")
+    critic_conservatism: float = Field(0.0, ge=0, description="SAC: weight of CQL's gap (Kumar et al. 2020) in "
+                                       "the critics' loss, mean Q at the policy's actions minus mean Q at the "
+                                       "memory's, so that the critics cannot value actions the memory lacks above "
+                                       "those it holds (docs/results.md). 0: plain SAC.")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
     precision: Literal["fp32", "bf16"] = Field(
@@ -307,7 +311,7 @@ READ_ONLY_BY = {
     **dict.fromkeys(("epsilon_greedy", "epsilon", "epsilon_decay", "theta", "ou_dt", "dropout"), ("ddpg",)),
     **dict.fromkeys(("policy_delay", "target_noise", "target_noise_clip"), ("td3",)),
     **dict.fromkeys(("initial_alpha", "alpha_learning_rate", "target_entropy", "resume_anchor", "resume_anchor_tau",
-                     "resume_anchor_updates"), ("sac",)),
+                     "resume_anchor_updates", "critic_conservatism"), ("sac",)),
     **dict.fromkeys(("sigma", "noise_decay", "noise_decay_form", "noise_threshold", "initial_noise_scale"),
                     ("ddpg", "td3")),
 }

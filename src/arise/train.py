@@ -40,7 +40,7 @@ CRITIC_LOSS_WINDOW = 50  # epochs whose median critic loss critic_loss_limit com
 CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's critics ran away 30 epochs in
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
                      "save_buffer", "keep_policies", "resume_refill", "resume_anchor", "resume_anchor_tau",
-                     "resume_anchor_updates", "random_action_share", "description",
+                     "resume_anchor_updates", "random_action_share", "critic_conservatism", "description",
                      "precision",  # precision: arithmetic only
                      "max_nonfinite", "critic_loss_limit"}  # tolerances: what is learnt changes only where they stop it
 

@@ -82,10 +82,16 @@ class SAC:
     @torch.no_grad()
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
                   low_precision: bool = False, discounts: torch.Tensor | None = None) -> torch.Tensor:
+        return self._target_and_next_action(rewards, next_obs, terminated, low_precision, discounts)[0]
+
+    def _target_and_next_action(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
+                                low_precision: bool, discounts: torch.Tensor | None
+                                ) -> tuple[torch.Tensor, torch.Tensor]:
         next_action, next_log_prob, _ = self.actor.sample_traced(next_obs, low_precision)  # eq. 3
         next_q, _ = twin_forward(*self.critic_target.layers(low_precision), torch.cat([next_obs, next_action], dim=1))
         soft_value = next_q.amin(0) - self.alpha * next_log_prob
-        return rewards + (self.config.gamma if discounts is None else discounts) * (1.0 - terminated) * soft_value
+        gamma = self.config.gamma if discounts is None else discounts
+        return rewards + gamma * (1.0 - terminated) * soft_value, next_action
 
     @torch.no_grad()
     def update(self, batch: Batch) -> dict[str, float]:
@@ -95,9 +101,12 @@ class SAC:
         low, n = self.config.precision == "bf16", rewards.shape[0]
         alpha = self.alpha
 
-        target = self.td_target(rewards, next_obs, terminated, low, discounts)
+        target, next_action = self._target_and_next_action(rewards, next_obs, terminated, low, discounts)
+        conservatism = self.config.critic_conservatism
+        # the policy's actions at the memory's next states: states of the memory, actions it may not hold
+        pushed_down = torch.cat([next_obs, next_action.float()], dim=1) if conservatism else None
         q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,
-                                                      weights, low)
+                                                      weights, low, pushed_down, conservatism)
 
         action, log_prob, actor_trace = self.actor.sample_traced(obs, low)  # eq. 7, critics fixed
         critic = self.critic.layers(low)  # after the critics' step

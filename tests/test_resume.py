@@ -370,15 +370,3 @@ def test_a_sac_resumed_without_its_memory_is_held_near_a_trailing_policy_exactly
     assert "anchor" not in checkpoint.load(tmp_path / "whole" / "checkpoints" / "latest.pt")["agent"]  # 450 > 400
     free = resume(tmp_path / "free", ["epochs=9", "resume_anchor=0"])
     assert [r["train/actor_loss"] for r in free.history[2:]] != [r["train/actor_loss"] for r in whole.history[2:]]
-
-
-def test_a_run_with_random_actions_resumes_exactly_and_a_resume_may_start_them(tmp_path) -> None:
-    values = {**BASE, "algorithm": "sac", "random_action_share": 0.2}
-    whole = train(validate({**values, "epochs": 6}), tmp_path, "whole")
-    train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
-    resumed = resume(tmp_path / "split", ["epochs=6"])  # the coin is the checkpointed action-space generator
-    assert [r["train/critic_loss"] for r in resumed.history] == [r["train/critic_loss"] for r in whole.history[3:]]
-    plain = train(validate({**values, "epochs": 6, "random_action_share": 0}), tmp_path, "plain")
-    train(validate({**values, "epochs": 3, "checkpoint_interval": 3, "random_action_share": 0}), tmp_path, "later")
-    later = resume(tmp_path / "later", ["epochs=6", "random_action_share=0.2"])  # a resumable change, and it acts
-    assert [r["rollout/epoch_reward"] for r in later.history] != [r["rollout/epoch_reward"] for r in plain.history[3:]]

@@ -117,22 +117,3 @@ def test_an_evaluation_scores_a_policy_as_a_fresh_simulator_does(tmp_path) -> No
     assert len(scores) == 3 and scores[0] == scores[1] == scores[2]
     agent = load_agent(tmp_path / "r")[1]
     assert evaluate(agent, make_env("humanoid"), 3, config.seed).returns.tolist() == scores[0]
-
-
-@pytest.mark.parametrize("algorithm", ["sac", "td3"])
-def test_random_action_share_replaces_that_share_of_the_policys_training_actions(tmp_path, algorithm: str) -> None:
-    config = validate({**TINY, "algorithm": algorithm, "random_action_share": 0.25, "epochs": 4})
-    trainer = Trainer(config, tmp_path / "r")
-    trainer.agent.act = lambda obs, explore: np.zeros(1, np.float32)  # the policy's action: exactly 0
-    trainer.run()
-    random = np.count_nonzero(trainer.memory.actions[:400, 0])
-    assert 60 < random < 140  # 400 steps at 0.25: 100 expected, sd 8.7
-    actions = trainer.memory.actions[:400, 0]
-    assert actions.min() < -0.8 and actions.max() > 0.8 and np.abs(actions).max() <= 1.0  # all of [-1, 1]
-
-
-def test_no_random_action_share_leaves_every_training_action_the_policys(tmp_path) -> None:
-    trainer = Trainer(validate({**TINY, "algorithm": "sac", "epochs": 2}), tmp_path / "p")
-    trainer.agent.act = lambda obs, explore: np.zeros(1, np.float32)
-    trainer.run()
-    assert not trainer.memory.actions[:200].any()

@@ -101,10 +101,6 @@ class RunConfig(BaseModel):
     epsilon: float = Field(1.0, ge=0, le=1, description="Epsilon-greedy probability at epoch 0.")
     epsilon_decay: float = Field(0.99, ge=0, le=1, description="Epsilon factor per epoch.")
     random_warm_up: bool = Field(False, description="Act uniformly at random during warm-up.")
-    random_action_share: float = Field(0.0, ge=0, lt=1, description="Probability per training step of "
-                                       "a uniformly random action instead of the policy's, so the replay memory "
-                                       "keeps actions far from the policy's own that ground the critics there "
-                                       "(docs/results.md). 0: none.")
     lr_decay_milestones: list[int] = Field(
         [], description="Epochs at which both learning rates are multiplied by lr_decay_factor "
         "(the report: 100, 300, 600, 1000, ...). Empty: no decay.")

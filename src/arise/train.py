@@ -40,7 +40,7 @@ CRITIC_LOSS_WINDOW = 50  # epochs whose median critic loss critic_loss_limit com
 CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's critics ran away 30 epochs in
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
                      "save_buffer", "keep_policies", "resume_refill", "resume_anchor", "resume_anchor_tau",
-                     "resume_anchor_updates", "random_action_share", "critic_conservatism", "description",
+                     "resume_anchor_updates", "critic_conservatism", "description",
                      "precision",  # precision: arithmetic only
                      "max_nonfinite", "critic_loss_limit"}  # tolerances: what is learnt changes only where they stop it
 
@@ -340,8 +340,7 @@ class Trainer:
             # the first epoch of a resume is shorter where its checkpoint fell inside it (the non-finite stop)
             epoch_steps = c.steps - (self.step - epoch * c.steps) if epoch == start_epoch else c.steps
             for _ in range(epoch_steps):
-                if (self.step < c.warm_up and c.random_warm_up) or (
-                        c.random_action_share and self.env.action_space.np_random.random() < c.random_action_share):
+                if self.step < c.warm_up and c.random_warm_up:
                     action = self.env.action_space.sample().astype(np.float32)
                 else:
                     action = self.agent.act(self.obs, explore=True)

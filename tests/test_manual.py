@@ -30,18 +30,18 @@ def critic_loss(agent, obs, actions, target, weights) -> torch.Tensor:
 
 def sac_by_autograd(agent: SAC, batch: Batch) -> None:
     """SAC's update as the paper writes it (eqs. 3, 5, 7, 18), differentiated by autograd; with
-    critic_conservatism c each critic's loss adds c * (mean Q(s', a' ~ pi) - mean Q(s, a))."""
+    critic_conservatism c each critic's loss adds CQL's c * (mean Q(s, a ~ pi(s)) - mean Q(s, a))."""
     obs, actions, rewards, next_obs, terminated = tensors(batch)
     weights = None if batch.weights is None else torch.from_numpy(batch.weights)
     with torch.no_grad():
         next_action, next_log_prob = agent.actor.sample(next_obs)
         next_q = torch.minimum(*agent.critic_target(next_obs, next_action)) - agent.alpha * next_log_prob
         target = rewards + agent.config.gamma * (1 - terminated) * next_q
+    action, log_prob = agent.actor.sample(obs)  # eq. 7's sample, before the critics' step (the actor's unchanged)
     loss = critic_loss(agent, obs, actions, target, weights)
     if c := agent.config.critic_conservatism:
-        loss = loss + c * (sum(agent.critic(next_obs, next_action)) - sum(agent.critic(obs, actions))).mean()
+        loss = loss + c * (sum(agent.critic(obs, action.detach())) - sum(agent.critic(obs, actions))).mean()
     agent.critic_optimizer.step(loss)
-    action, log_prob = agent.actor.sample(obs)
     agent.critic.requires_grad_(False)
     agent.actor_optimizer.step((agent.alpha * log_prob - torch.minimum(*agent.critic(obs, action))).mean())
     agent.critic.requires_grad_(True)

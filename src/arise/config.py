@@ -135,8 +135,9 @@ class RunConfig(BaseModel):
                                               "with the memory continues it where it stood.")
     critic_conservatism: float = Field(0.0, ge=0, description="SAC: weight of CQL's gap (Kumar et al. 2020) in "
                                        "the critics' loss, mean Q at the policy's actions minus mean Q at the "
-                                       "memory's, so that the critics cannot value actions the memory lacks above "
-                                       "those it holds (docs/results.md). 0: plain SAC.")
+                                       "memory's (the same states), which penalises valuing actions the memory "
+                                       "lacks above those it holds; 1 held a memory-less resume's critics where "
+                                       "they had run away (docs/results.md). 0: plain SAC.")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
     precision: Literal["fp32", "bf16"] = Field(
@@ -144,9 +145,9 @@ class RunConfig(BaseModel):
         "BF16 CPUs: ~3x faster matrix products); weights, optimiser, output layers, losses and acting stay "
         "float32.")
     critic_loss_limit: float = Field(0.0, ge=0, description="Stop the run when an epoch's mean critic loss exceeds "
-                                     "this many times the median of the previous 50 epochs' (from 10 on; counted "
-                                     "afresh after each resume), before the diverging agent overwrites the last "
-                                     "checkpoint; 0: never. Healthy SAC humanoid runs stayed under 2.3x; every "
+                                     "this many times the median of the previous (up to 50) epochs' (from 10 on; "
+                                     "counted afresh after each resume), before the diverging agent overwrites the "
+                                     "last checkpoint; 0: never. Healthy SAC humanoid runs stayed under 2.3x; every "
                                      "divergence seen passed 4x within ~1-13 epochs of 3x (docs/results.md).")
     max_nonfinite: int = Field(10, ge=0, description="NaN/inf observations or rewards tolerated (each "
                                "dropped, the env reset) before the run stops.")

@@ -14,6 +14,11 @@ After a resume without the replay memory (ours, start_anchor): L_pi gains
 towards a copy of the policy (mean_bar, std_bar; the same noise as a~) that trails it by Polyak averaging at
 resume_anchor_tau per update, for resume_anchor_updates updates. Without it the policy races after the
 critics' errors on the narrow refilled memory: every trained humanoid fell within ~2k updates (docs/results.md).
+
+With critic_conservatism c (ours, after CQL, Kumar et al. 2020), each critic's loss in eq. 5 gains
+    c * (mean Q_i(s, a~) - mean Q_i(s, a))      (a~ of eq. 7, drawn before the critics' step; not PER-weighted)
+which penalises valuing the policy's actions above the memory's: on a memory-less resume the pull held the
+policy but the critics still ran away on the narrow memory, and this held them (docs/results.md).
 """
 
 from __future__ import annotations
@@ -82,16 +87,10 @@ class SAC:
     @torch.no_grad()
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
                   low_precision: bool = False, discounts: torch.Tensor | None = None) -> torch.Tensor:
-        return self._target_and_next_action(rewards, next_obs, terminated, low_precision, discounts)[0]
-
-    def _target_and_next_action(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
-                                low_precision: bool, discounts: torch.Tensor | None
-                                ) -> tuple[torch.Tensor, torch.Tensor]:
         next_action, next_log_prob, _ = self.actor.sample_traced(next_obs, low_precision)  # eq. 3
         next_q, _ = twin_forward(*self.critic_target.layers(low_precision), torch.cat([next_obs, next_action], dim=1))
         soft_value = next_q.amin(0) - self.alpha * next_log_prob
-        gamma = self.config.gamma if discounts is None else discounts
-        return rewards + gamma * (1.0 - terminated) * soft_value, next_action
+        return rewards + (self.config.gamma if discounts is None else discounts) * (1.0 - terminated) * soft_value
 
     @torch.no_grad()
     def update(self, batch: Batch) -> dict[str, float]:
@@ -101,15 +100,16 @@ class SAC:
         low, n = self.config.precision == "bf16", rewards.shape[0]
         alpha = self.alpha
 
-        target, next_action = self._target_and_next_action(rewards, next_obs, terminated, low, discounts)
+        target = self.td_target(rewards, next_obs, terminated, low, discounts)
+        # eq. 7's sample, drawn before the critics' step (which draws nothing): the actor has not moved yet,
+        # and critic_conservatism pushes Q down at these actions of the policy, at the memory's own states
+        action, log_prob, actor_trace = self.actor.sample_traced(obs, low)
         conservatism = self.config.critic_conservatism
-        # the policy's actions at the memory's next states: states of the memory, actions it may not hold
-        pushed_down = torch.cat([next_obs, next_action.float()], dim=1) if conservatism else None
+        pushed_down = torch.cat([obs, action], dim=1) if conservatism else None
         q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,
                                                       weights, low, pushed_down, conservatism)
 
-        action, log_prob, actor_trace = self.actor.sample_traced(obs, low)  # eq. 7, critics fixed
-        critic = self.critic.layers(low)  # after the critics' step
+        critic = self.critic.layers(low)  # after the critics' step: eq. 7 with the critics fixed
         q_policy, trace = twin_forward(*critic, torch.cat([obs, action], dim=1))
         first_is_min = q_policy[0] <= q_policy[1]  # a tie (rare: float32 heads) sends it all to Q1
         grad_q = torch.stack([first_is_min, ~first_is_min]).float() * (-1.0 / n)  # d/dQ of -mean min(Q1, Q2)

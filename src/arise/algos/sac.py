@@ -104,13 +104,14 @@ class SAC:
         # eq. 7's sample, drawn before the critics' step (which draws nothing): the actor has not moved yet,
         # and critic_conservatism pushes Q down at these actions of the policy, at the memory's own states
         action, log_prob, actor_trace = self.actor.sample_traced(obs, low)
+        policy_inputs = torch.cat([obs, action], dim=1)
         conservatism = self.config.critic_conservatism
-        pushed_down = torch.cat([obs, action], dim=1) if conservatism else None
         q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,
-                                                      weights, low, pushed_down, conservatism)
+                                                      weights, low, policy_inputs if conservatism else None,
+                                                      conservatism)
 
         critic = self.critic.layers(low)  # after the critics' step: eq. 7 with the critics fixed
-        q_policy, trace = twin_forward(*critic, torch.cat([obs, action], dim=1))
+        q_policy, trace = twin_forward(*critic, policy_inputs)
         first_is_min = q_policy[0] <= q_policy[1]  # a tie (rare: float32 heads) sends it all to Q1
         grad_q = torch.stack([first_is_min, ~first_is_min]).float() * (-1.0 / n)  # d/dQ of -mean min(Q1, Q2)
         grad_action, _ = twin_backward(*critic, trace, grad_q, weight_grads=False,

@@ -32,8 +32,8 @@ def critics_step(critic: TwinQCritic, optimizer: FlatAdam, obs: torch.Tensor, ac
     weighted_error = error if weights is None else error * weights
     grad_q = weighted_error * (2.0 / n)
     if pushed_down is not None:
-        grad_q = torch.cat([grad_q - conservatism / n, q_all.new_full((2, q_all.shape[1] - n),
-                                                                       conservatism / (q_all.shape[1] - n))], dim=1)
+        m = pushed_down.shape[0]
+        grad_q = torch.cat([grad_q - conservatism / n, q_all.new_full((2, m), conservatism / m)], dim=1)
     _, grads = twin_backward(*layers, trace, grad_q, weight_grads=True, input_columns=None)
     optimizer.apply(grads)
     loss = weighted_mse(q, target, weights) * 2  # both critics: the sum of two means

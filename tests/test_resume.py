@@ -370,3 +370,14 @@ def test_a_sac_resumed_without_its_memory_is_held_near_a_trailing_policy_exactly
     assert "anchor" not in checkpoint.load(tmp_path / "whole" / "checkpoints" / "latest.pt")["agent"]  # 450 > 400
     free = resume(tmp_path / "free", ["epochs=9", "resume_anchor=0"])
     assert [r["train/actor_loss"] for r in free.history[2:]] != [r["train/actor_loss"] for r in whole.history[2:]]
+
+
+def test_a_resume_may_turn_on_critic_conservatism_and_it_changes_what_the_critics_learn(tmp_path) -> None:
+    import shutil
+
+    values = {**BASE, "algorithm": "sac", "epochs": 3, "checkpoint_interval": 3}
+    train(validate(values), tmp_path, "plain")
+    shutil.copytree(tmp_path / "plain", tmp_path / "conservative")
+    plain = resume(tmp_path / "plain", ["epochs=5"])
+    conservative = resume(tmp_path / "conservative", ["epochs=5", "critic_conservatism=1"])  # not refused
+    assert [r["train/q_mean"] for r in conservative.history] != [r["train/q_mean"] for r in plain.history]

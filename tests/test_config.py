@@ -56,6 +56,9 @@ def test_unknown_key_names_the_closest_valid_one() -> None:
     ({"epochs": True}, "epochs: expects numbers, got true"),
     ({"seed": 2**64}, "seed: Input should be less than 4294967296"),
     ({"actor_layers": [True, 64]}, "actor_layers: expects numbers, got \\[true, 64\\]"),
+    ({"reward_weights": {"progress": True}}, "progress: a weight is a finite number, got true"),
+    ({"reward_weights": {"progress": float("nan")}}, "progress: a weight is a finite number, got NaN"),
+    ({"reward_weights": [2]}, "reward_weights: Input should be a valid dictionary"),
 ])
 def test_bad_values_fail_with_one_line(values: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message) as error:

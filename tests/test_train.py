@@ -55,6 +55,26 @@ def test_reward_multiply_scales_stored_not_logged_rewards(tmp_path) -> None:
     assert trainer.memory.rewards[:100].sum() == pytest.approx(0.1 * logged, rel=1e-4)
 
 
+def test_reward_weights_reweigh_the_stored_components_not_the_logged_return(tmp_path) -> None:
+    # the PyBullet humanoid's random actions fall within ~30 steps: several episodes, all in the memory
+    config = validate({**TINY, "env": "humanoid", "epochs": 1, "warm_up": 100, "reward_multiply": 0.1,
+                       "reward_weights": {"progress": 3, "alive": 0.5}})
+    trainer = Trainer(config, tmp_path / "w")
+    trainer.run()
+    episodes = read_csv(tmp_path / "w" / "episodes.csv")
+    logged, progress, alive = (sum(episodes[key]) for key in ("return", "reward_progress", "reward_alive"))
+    assert len(episodes["return"]) > 1 and abs(progress) > 0.01
+    stored = trainer.memory.rewards[:len(trainer.memory)].sum()
+    assert stored == pytest.approx(0.1 * (logged + 2 * progress - 0.5 * alive), rel=1e-4)
+
+
+@pytest.mark.parametrize(("env", "hint"), [("humanoid", "its components: alive, progress"),
+                                           ("pendulum", "it reports no reward components")])
+def test_reward_weights_must_name_the_bodys_components(tmp_path, env: str, hint: str) -> None:
+    with pytest.raises(ConfigError, match=f"reward_weights names speed, not a reward component of {env} .*{hint}"):
+        Trainer(validate({**TINY, "env": env, "reward_weights": {"speed": 2}}), tmp_path / env)
+
+
 @pytest.mark.parametrize(("reset", "ends"), [(True, [99, 199, 299]), (False, [199])])
 def test_memory_knows_where_episodes_end_for_n_step_returns(tmp_path, reset: bool, ends: list[int]) -> None:
     # the report's reset ends an episode at each epoch (100 steps) with no time limit of its own to say so

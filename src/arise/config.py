@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import json
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -59,6 +60,11 @@ class RunConfig(BaseModel):
                                "(power form) or alpha in exp(-alpha*epoch) (exponential form).")
     reward_multiply: float = Field(1.0, gt=0, description="Rewards are multiplied by this before "
                                    "they are stored (logged rewards stay raw).")
+    reward_weights: dict[str, float] = Field(
+        default_factory=dict, description="Training-only weights of the body's reward components (the names its "
+        "episodes.csv logs as reward_NAME, e.g. {\"progress\": 2} on humanoid): the stored reward becomes the env's "
+        "plus (weight - 1) x that component; unnamed components keep weight 1. Evaluations and logged returns "
+        "stay the env's own.")
     sigma: float = Field(0.2, ge=0, description="Noise scale: OU sigma, or Gaussian std.")
     tau: float = Field(0.001, gt=0, le=1, description="Soft target update rate.")
     theta: float = Field(0.15, ge=0, description="OU mean reversion rate.")
@@ -180,6 +186,15 @@ class RunConfig(BaseModel):
         if 0 < limit <= 1:
             raise ValueError("a multiple of the recent median critic loss: 0 (off) or above 1, e.g. 4")
         return limit
+
+    @field_validator("reward_weights", mode="before")
+    @classmethod
+    def _numeric_weights(cls, weights: Any) -> Any:
+        if isinstance(weights, dict):
+            for name, weight in weights.items():
+                if isinstance(weight, bool) or not isinstance(weight, int | float) or not math.isfinite(weight):
+                    raise ValueError(f"{name}: a weight is a finite number, got {json.dumps(weight)}")
+        return weights
 
     @field_validator("lr_decay_milestones")
     @classmethod

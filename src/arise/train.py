@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from arise import checkpoint, runlock
 from arise.algos import Algorithm, make_algorithm
-from arise.bodies import EpisodeTracker, make_probe, metric_names
+from arise.bodies import BodyProbe, EpisodeTracker, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_number, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
@@ -40,9 +40,22 @@ CRITIC_LOSS_WINDOW = 50  # epochs whose median critic loss critic_loss_limit com
 CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's critics ran away 30 epochs in
 RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
                      "save_buffer", "keep_policies", "resume_refill", "resume_anchor", "resume_anchor_tau",
-                     "resume_anchor_updates", "critic_conservatism", "description",
+                     "resume_anchor_updates", "critic_conservatism", "reward_weights", "description",
                      "precision",  # precision: arithmetic only
                      "max_nonfinite", "critic_loss_limit"}  # tolerances: what is learnt changes only where they stop it
+
+
+def reward_shaping(config: RunConfig, probe: BodyProbe | None) -> Callable[[dict[str, Any]], float] | None:
+    """What reward_weights add to a step's env reward, from the step's info; None when they are unset."""
+    if not config.reward_weights:
+        return None
+    names = probe.component_names if probe is not None else ()
+    if unknown := sorted(set(config.reward_weights) - set(names)):
+        known = f"its components: {', '.join(names)}" if names else "it reports no reward components"
+        raise ConfigError(f"reward_weights names {', '.join(unknown)}, not a reward component of {config.env} "
+                          f"({known}): use those names")
+    extra = np.array([config.reward_weights.get(name, 1.0) - 1.0 for name in names])
+    return lambda info: float(extra @ np.asarray(probe.components(info)))
 
 
 @dataclass
@@ -149,6 +162,7 @@ class Trainer:
         self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
         self.critic_losses: deque[float] = deque(maxlen=CRITIC_LOSS_WINDOW)  # not checkpointed: afresh on resume
         self.tracker = EpisodeTracker(make_probe(self.env))
+        self.reward_shaping = reward_shaping(config, self.tracker.probe)
         self.guard = NonFiniteGuard()
         self.nonfinite_logged = 0  # of guard.count, in rows already logged (a first reset's count goes in epoch 0's)
         self.started, self.elapsed_before = time.perf_counter(), 0.0
@@ -356,7 +370,8 @@ class Trainer:
                 if self.observe is not None:
                     self.observe(next_obs)
                 reward = float(reward)
-                self.memory.remember(self.obs, action, reward * c.reward_multiply, next_obs, terminated, truncated,
+                stored = reward if self.reward_shaping is None else reward + self.reward_shaping(info)
+                self.memory.remember(self.obs, action, stored * c.reward_multiply, next_obs, terminated, truncated,
                                      state_range=c.state_range, action_range=c.action_range)
                 epoch_reward += reward
                 self.episode_return += reward

@@ -306,6 +306,24 @@ def test_critics_running_away_stop_the_run_before_its_evaluation_and_checkpoint(
     assert unchecked.history[-1]["step"] == 500
 
 
+@pytest.mark.parametrize(("save_buffer", "stops"), [(True, True), (False, False)])
+def test_a_resume_with_its_memory_keeps_the_critic_loss_window(tmp_path, save_buffer: bool, stops: bool) -> None:
+    """Critics broken right at a resume: with the memory the checkpointed window judges the first epoch;
+    without it the window starts afresh (blind for 10 epochs, then the broken loss is the norm)."""
+    run = tmp_path / "run"
+    Trainer(validate({**RUNAWAY, "epochs": 20, "save_buffer": save_buffer, "resume_refill": 100}), run).run()
+    payload = checkpoint.load(run / "checkpoints" / "latest.pt")
+    assert len(payload["progress"]["critic_losses"]) == 16  # the epochs with updates by step 400
+    for name, value in payload["agent"]["critic"].items():
+        payload["agent"]["critic"][name] = value * 30.0
+    resumed = Trainer(validate({**RUNAWAY, "save_buffer": save_buffer, "resume_refill": 100}), run, resuming=True)
+    if stops:
+        with pytest.raises(DivergedError, match=r"at step 420: .* of the previous 16 epochs"):
+            resumed.run(resume=payload)
+    else:
+        assert resumed.run(resume=payload).history[-1]["step"] == 500
+
+
 def test_a_critic_loss_limit_at_or_below_one_is_refused() -> None:
     from arise.errors import ConfigError
 

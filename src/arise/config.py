@@ -152,8 +152,9 @@ class RunConfig(BaseModel):
         "float32.")
     critic_loss_limit: float = Field(0.0, ge=0, description="Stop the run when an epoch's mean critic loss exceeds "
                                      "this many times the median of the previous (up to 50) epochs' (from 10 on; "
-                                     "counted afresh after each resume), before the diverging agent overwrites the "
-                                     "last checkpoint; 0: never. Healthy SAC humanoid runs stayed under 2.3x; every "
+                                     "counted afresh after a resume without the replay memory), before the "
+                                     "diverging agent overwrites the last checkpoint; 0: never. Healthy SAC "
+                                     "humanoid runs stayed under 2.3x; every "
                                      "divergence seen passed 4x within ~1-13 epochs of 3x (docs/results.md).")
     max_nonfinite: int = Field(10, ge=0, description="NaN/inf observations or rewards tolerated (each "
                                "dropped, the env reset) before the run stops.")

@@ -160,7 +160,7 @@ class Trainer:
         self.episodes = 0
         self.best_eval = float("-inf")
         self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
-        self.critic_losses: deque[float] = deque(maxlen=CRITIC_LOSS_WINDOW)  # not checkpointed: afresh on resume
+        self.critic_losses: deque[float] = deque(maxlen=CRITIC_LOSS_WINDOW)  # critic_loss_limit's window
         self.tracker = EpisodeTracker(make_probe(self.env))
         self.reward_shaping = reward_shaping(config, self.tracker.probe)
         self.guard = NonFiniteGuard()
@@ -237,7 +237,8 @@ class Trainer:
             "agent": agent_state, "epoch": epoch, "step": self.step, "episodes": self.episodes,
             "progress": {"best_eval": self.best_eval, "recent_returns": list(self.recent_returns),
                          "elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
-                         "nonfinite": self.guard.count, "nonfinite_logged": self.nonfinite_logged},
+                         "nonfinite": self.guard.count, "nonfinite_logged": self.nonfinite_logged,
+                         "critic_losses": list(self.critic_losses)},
             "rng": {"torch": torch.get_rng_state(), "action_space": self.env.action_space.np_random.bit_generator.state,
                     "episode_start": self.episode_start,
                     # SAC's sampling and TD3's target noise draw from the GPU's generator on a GPU
@@ -269,6 +270,8 @@ class Trainer:
                 print(f"the replay memory of {self.run_dir} does not fit this run ({checkpoint.mismatch(error)}): "
                       "not used")
                 self.memory, memory = self._new_memory(), None  # none of a half-loaded one
+        if memory is not None:  # the same critics on the same memory: their recent losses still hold
+            self.critic_losses.extend(progress.get("critic_losses", []))
         c = self.config
         if c.resume_anchor == 0 and hasattr(self.agent, "stop_anchor"):  # a saved pull turned off on this resume
             self.agent.stop_anchor()
@@ -487,7 +490,8 @@ class Trainer:
         that passes to the window it compares with; checked before the epoch's evaluation and checkpoint:
         on a narrow memory SAC's went from ~2.5 to 40 in 20 epochs, and the next checkpoint would have
         replaced the last healthy one. Blind for the first 10 epochs with updates of a run and of each
-        resume (the window is not checkpointed: a memory-less resume's loss starts far from its last)."""
+        memory-less resume (the checkpointed window is dropped there: the loss on a fresh memory starts far from
+        its last)."""
         limit = self.config.critic_loss_limit
         if not limit or loss is None or np.isnan(loss):
             return None

@@ -8,6 +8,7 @@ import torch
 
 from arise.algos.sac import SAC
 from arise.algos.td3 import TD3
+from arise.algos.twin_critics import critics_step
 from arise.buffers import Batch
 from arise.config import validate
 from arise.flat import FlatAdam, flat_adam, polyak_update
@@ -113,6 +114,20 @@ def test_sac_by_hand_equals_sac_by_autograd(importance_weights: bool, conservati
     torch.testing.assert_close(by_hand.log_alpha, reference.log_alpha)
     assert not torch.equal(by_hand.actor.flat_parameters, SAC(config, OBS, ACT, seed=0).actor.flat_parameters)
     assert set(stats) == {"critic_loss", "actor_loss", "q_mean", "alpha", "entropy"}
+
+
+def test_the_conservative_critics_step_means_the_pushed_down_rows_over_their_own_count() -> None:
+    """SAC pushes down as many rows as its batch has (m = n), where a swapped n and m cannot show: 5 and 3 here."""
+    config = validate({"algorithm": "sac", **SMALL})
+    by_hand, reference = SAC(config, OBS, ACT, seed=0), SAC(config, OBS, ACT, seed=0)
+    obs, actions, *_ = tensors(random_batch(5, 0))
+    pushed_obs, pushed_actions, *_ = tensors(random_batch(3, 1))
+    target = torch.linspace(-1.0, 1.0, 5)
+    critics_step(by_hand.critic, by_hand.critic_optimizer, obs, actions, target, None, False,
+                 torch.cat([pushed_obs, pushed_actions], dim=1), conservatism=2.0)
+    gap = sum(reference.critic(pushed_obs, pushed_actions)).mean() - sum(reference.critic(obs, actions)).mean()
+    reference.critic_optimizer.step(critic_loss(reference, obs, actions, target, None) + 2.0 * gap)
+    assert_same_networks(by_hand, reference, ("critic",))
 
 
 def test_sac_by_hand_equals_autograd_where_the_log_std_clamp_and_tanh_saturate() -> None:

@@ -1,5 +1,6 @@
 import csv
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -99,6 +100,13 @@ def test_a_study_whose_settings_changed_is_refused_before_its_old_runs_are_filed
                            "it now: the study changed; move that directory away"):
             run_sweep(edited, sweep, workers=workers)
         assert (run_dir / "metrics.csv").read_text() == metrics and not (sweep / "base,seed=1").exists()
+    # a resume may change reward_weights, but results learnt with other ones are not the study's
+    trained = json.loads((run_dir / "config.json").read_text())
+    (run_dir / "config.json").write_text(json.dumps({**trained, "reward_weights": {"progress": 2.0}}))
+    same = load_study(write_study(tmp_path, seeds=1, set={**TINY, "tau": 0.01}))
+    with pytest.raises(ConfigError, match=r"was trained with reward_weights=\{'progress': 2.0\}, not what"):
+        run_sweep(same, sweep, workers=1)
+    (run_dir / "config.json").write_text(json.dumps(trained))
     # a longer study of the same settings is no change: its run goes on
     longer = load_study(write_study(tmp_path, seeds=1, set={**TINY, "tau": 0.01, "epochs": 3}))
     assert run_sweep(longer, sweep, workers=1) == {"base,seed=0": "resumed"}
@@ -167,6 +175,13 @@ def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys
     other = run("tau", "seed=5", "tau=0.5")
     assert main(["plot", seeds[0], other, "--seeds-of", "x"]) == EXIT_USER_ERROR
     assert "differ in tau: only runs that differ in their seed can be pooled" in capsys.readouterr().err
+    # a resume may turn critic_conservatism or reward_weights on, but the runs then learn other things
+    for key, value in (("reward_weights", {"progress": 2.0}), ("critic_conservatism", 1.0)):
+        changed = shutil.copytree(tmp_path / "s1", tmp_path / key)
+        config = json.loads((changed / "config.json").read_text())
+        (changed / "config.json").write_text(json.dumps({**config, "seed": 7, key: value}))
+        assert main(["plot", seeds[0], str(changed), "--seeds-of", "x"]) == EXIT_USER_ERROR
+        assert f"differ in {key}: only runs" in capsys.readouterr().err
     # a run started before a key existed has that key's default: it pools with runs that name it
     older = json.loads((tmp_path / "s1" / "config.json").read_text())
     assert older.pop("n_step") == 1

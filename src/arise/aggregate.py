@@ -93,10 +93,10 @@ def sweep_runs(sweep_dir: Path) -> list[str]:
 
 
 def check_same_configuration(paths: list[Path]) -> None:
-    """Runs pooled as seeds must differ only in their seed and in what a resume may change (epochs,
-    intervals, threads, precision...): else their band would mix configurations."""
+    """Runs pooled as seeds must differ only in their seed and in what a resume may change without changing
+    what is learnt (epochs, intervals, threads, precision...): else their band would mix configurations."""
     from arise.config import RunConfig
-    from arise.train import RESUMABLE_CHANGES
+    from arise.train import RESUMABLE_BOOKKEEPING
 
     defaults = {name: field.default for name, field in RunConfig.model_fields.items()}
     configs = {}
@@ -109,7 +109,7 @@ def check_same_configuration(paths: list[Path]) -> None:
     if len(set(seeds)) < len(seeds):
         raise AriseError(f"runs with the same seed cannot be pooled as seeds (seeds {seeds}); drop the repeats")
     first, *others = paths
-    ignored = RESUMABLE_CHANGES | {"seed"}
+    ignored = RESUMABLE_BOOKKEEPING | {"seed"}
     for other in others:
         keys = sorted(k for k in configs[first].keys() | configs[other].keys()
                       if k not in ignored and configs[first].get(k) != configs[other].get(k))

@@ -129,13 +129,13 @@ def status(run_dir: Path, config: RunConfig) -> str:
 def _refuse_other_config(run_dir: Path, config: RunConfig) -> None:
     """A ConfigError where the run directory was trained with other learning settings than the study
     gives it now (the study was edited): its results would be filed under settings they never had."""
-    from arise.train import RESUMABLE_CHANGES
+    from arise.train import RESUMABLE_BOOKKEEPING
 
     try:
         trained = validate(read_json(run_dir / "config.json"), source=f"{run_dir}/config.json")
     except ConfigError:
         return  # no readable config: the checkpoint's own checks judge the directory
-    differ = sorted(key for key in set(RunConfig.model_fields) - RESUMABLE_CHANGES
+    differ = sorted(key for key in set(RunConfig.model_fields) - RESUMABLE_BOOKKEEPING
                     if getattr(trained, key) != getattr(config, key))
     if differ:
         shown = ", ".join(f"{key}={getattr(trained, key)!r}" for key in differ[:3])

@@ -38,11 +38,16 @@ EvaluationCallback = Callable[[int, Evaluation], None]
 AVERAGE_WINDOW = 100  # episodes in the running average reward
 CRITIC_LOSS_WINDOW = 50  # epochs whose median critic loss critic_loss_limit compares an epoch's with
 CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's critics ran away 30 epochs in
-RESUMABLE_CHANGES = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval", "threads",
-                     "save_buffer", "keep_policies", "resume_refill", "resume_anchor", "resume_anchor_tau",
-                     "resume_anchor_updates", "critic_conservatism", "reward_weights", "description",
-                     "precision",  # precision: arithmetic only
-                     "max_nonfinite", "critic_loss_limit"}  # tolerances: what is learnt changes only where they stop it
+# What a resume may change that leaves what a run learns alone, so that sweeps and seed bands ignore it too: the
+# resume_* remedies act only in a memory-less resume, precision is arithmetic, and the tolerances change what is
+# learnt only where they stop it
+RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval",
+                         "threads", "save_buffer", "keep_policies", "description", "resume_refill", "resume_anchor",
+                         "resume_anchor_tau", "resume_anchor_updates", "precision", "max_nonfinite",
+                         "critic_loss_limit"}
+# ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
+RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights"}
+RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
 
 
 def reward_shaping(config: RunConfig, probe: BodyProbe | None) -> Callable[[dict[str, Any]], float] | None:

@@ -51,16 +51,20 @@ def sac_by_autograd(agent: SAC, batch: Batch) -> None:
 
 
 def anchored_sac_by_autograd(agent: SAC, batch: Batch) -> None:
-    """SAC's update with a resume's pull towards the trailing policy (sac.py's docstring), by autograd."""
+    """SAC's update with a resume's pull towards the trailing policy (sac.py's docstring), by autograd; the
+    critics' CQL gap has weight max(critic_conservatism, resume_conservatism) while the pull lasts."""
     obs, actions, rewards, next_obs, terminated = tensors(batch)
     with torch.no_grad():
         next_action, next_log_prob = agent.actor.sample(next_obs)
         next_q = torch.minimum(*agent.critic_target(next_obs, next_action)) - agent.alpha * next_log_prob
         target = rewards + agent.config.gamma * (1 - terminated) * next_q
-    agent.critic_optimizer.step(critic_loss(agent, obs, actions, target, None))
-    mean, log_std = agent.actor(obs)
+    mean, log_std = agent.actor(obs)  # eq. 7's sample, before the critics' step (the actor's unchanged)
     noise = torch.randn_like(mean)  # as actor.sample draws it
     action, log_prob = squash(mean, log_std, log_std.exp(), noise)
+    loss = critic_loss(agent, obs, actions, target, None)
+    if c := max(agent.config.critic_conservatism, agent.config.resume_conservatism):
+        loss = loss + c * (sum(agent.critic(obs, action.detach())) - sum(agent.critic(obs, actions))).mean()
+    agent.critic_optimizer.step(loss)
     with torch.no_grad():
         trailing_mean, trailing_log_std = agent.anchor(obs)
         trailing = torch.tanh(trailing_mean + trailing_log_std.exp() * noise)
@@ -147,7 +151,7 @@ def test_sac_by_hand_equals_autograd_where_the_log_std_clamp_and_tanh_saturate()
 
 def test_sac_with_a_resumes_pull_by_hand_equals_autograd_and_ends_after_its_updates() -> None:
     config = validate({"algorithm": "sac", **SMALL, "actor_learning_rate": 1e-2, "resume_anchor": 50.0,
-                       "resume_anchor_tau": 0.1})
+                       "resume_anchor_tau": 0.1, "resume_conservatism": 1.5})
     by_hand, reference, free = (SAC(config, OBS, ACT, seed=0) for _ in range(3))
     for agent in (by_hand, reference):
         agent.start_anchor(updates=4)

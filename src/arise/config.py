@@ -144,6 +144,10 @@ class RunConfig(BaseModel):
                                        "memory's (the same states), which penalises valuing actions the memory "
                                        "lacks above those it holds; 1 held a memory-less resume's critics where "
                                        "they had run away (docs/results.md). 0: plain SAC.")
+    resume_conservatism: float = Field(1.0, ge=0, description="SAC: critic_conservatism's least weight while a "
+                                       "memory-less resume's pull (resume_anchor) lasts: on the PyBullet humanoid "
+                                       "every such resume without it diverged within 135k updates, both with it "
+                                       "held (docs/results.md). 0: only critic_conservatism's.")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
     precision: Literal["fp32", "bf16"] = Field(
@@ -324,7 +328,7 @@ READ_ONLY_BY = {
     **dict.fromkeys(("epsilon_greedy", "epsilon", "epsilon_decay", "theta", "ou_dt", "dropout"), ("ddpg",)),
     **dict.fromkeys(("policy_delay", "target_noise", "target_noise_clip"), ("td3",)),
     **dict.fromkeys(("initial_alpha", "alpha_learning_rate", "target_entropy", "resume_anchor", "resume_anchor_tau",
-                     "resume_anchor_updates", "critic_conservatism"), ("sac",)),
+                     "resume_anchor_updates", "critic_conservatism", "resume_conservatism"), ("sac",)),
     **dict.fromkeys(("sigma", "noise_decay", "noise_decay_form", "noise_threshold", "initial_noise_scale"),
                     ("ddpg", "td3")),
 }

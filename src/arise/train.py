@@ -43,8 +43,8 @@ CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's cri
 # learnt only where they stop it
 RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval",
                          "threads", "save_buffer", "keep_policies", "description", "resume_refill", "resume_anchor",
-                         "resume_anchor_tau", "resume_anchor_updates", "precision", "max_nonfinite",
-                         "critic_loss_limit"}
+                         "resume_anchor_tau", "resume_anchor_updates", "resume_conservatism", "precision",
+                         "max_nonfinite", "critic_loss_limit"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights"}
 RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING

@@ -18,7 +18,8 @@ critics' errors on the narrow refilled memory: every trained humanoid fell withi
 With critic_conservatism c (ours, after CQL, Kumar et al. 2020), each critic's loss in eq. 5 gains
     c * (mean Q_i(s, a~) - mean Q_i(s, a))      (a~ of eq. 7, drawn before the critics' step; not PER-weighted)
 which penalises valuing the policy's actions above the memory's: on a memory-less resume the pull held the
-policy but the critics still ran away on the narrow memory, and this held them (docs/results.md).
+policy but the critics still ran away on the narrow memory, and this held them (docs/results.md). So while a
+resume's pull lasts, c is at least resume_conservatism.
 """
 
 from __future__ import annotations
@@ -63,6 +64,12 @@ class SAC:
         """Hold the policy near a trailing copy of itself for the next `updates` updates (see above)."""
         self.anchor, self.anchor_updates_left = target_copy(self.actor), updates
 
+    @property
+    def conservatism(self) -> float:
+        """critic_conservatism, raised to resume_conservatism while a memory-less resume's pull lasts."""
+        c = self.config
+        return c.critic_conservatism if self.anchor is None else max(c.critic_conservatism, c.resume_conservatism)
+
     def stop_anchor(self) -> None:
         self.anchor, self.anchor_updates_left = None, 0
 
@@ -105,7 +112,7 @@ class SAC:
         # and critic_conservatism pushes Q down at these actions of the policy, at the memory's own states
         action, log_prob, actor_trace = self.actor.sample_traced(obs, low)
         policy_inputs = torch.cat([obs, action], dim=1)
-        conservatism = self.config.critic_conservatism
+        conservatism = self.conservatism
         q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,
                                                       weights, low, policy_inputs if conservatism else None,
                                                       conservatism)

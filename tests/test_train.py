@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from arise.config import validate
+from arise.config import read_json, validate
 from arise.errors import ConfigError
 from arise.log import read_csv
 from arise.train import Trainer, train
@@ -66,6 +66,16 @@ def test_reward_weights_reweigh_the_stored_components_not_the_logged_return(tmp_
     assert len(episodes["return"]) > 1 and abs(progress) > 0.01
     stored = trainer.memory.rewards[:len(trainer.memory)].sum()
     assert stored == pytest.approx(0.1 * (logged + 2 * progress - 0.5 * alive), rel=1e-4)
+
+
+def test_a_resume_may_change_reward_weights(tmp_path) -> None:
+    from arise.train import resume
+
+    train(validate({**TINY, "env": "humanoid", "epochs": 1, "warm_up": 100, "reward_weights": {"progress": 3}}),
+          tmp_path, "r")
+    resumed = resume(tmp_path / "r", ["epochs=2", 'reward_weights={"progress": 1.5}'])  # not refused
+    assert resumed.history[-1]["step"] == 200
+    assert read_json(tmp_path / "r" / "config.json")["reward_weights"] == {"progress": 1.5}
 
 
 @pytest.mark.parametrize(("env", "hint"), [("humanoid", "its components: alive, progress"),

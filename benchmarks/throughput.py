@@ -14,7 +14,7 @@ env step and the action as timed inside it, beside their bare costs. Needs the b
 
 Cases: ddpg-report (Table 1 on `humanoid`; SB3 has no batch norm and one learning rate, so its nets
 are plain), td3 and sac (their presets on `humanoid-mujoco`), and td3-bf16 / sac-bf16 (the same with
-arise's `precision: bf16`; SB3 stays float32).
+arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without bfloat16 matrix units).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import torch
 
 from arise.config import RunConfig, load
 from arise.envs import make_env, resolve
+from arise.runtime import cpu_has_bf16_products
 from arise.train import Trainer
 
 # case: (preset, arise-only overrides); SB3 always runs float32
@@ -182,6 +183,10 @@ def main() -> None:
     rows, loops = [], []
     for case in args.cases:
         config = bench_config(case, args.steps)
+        if config.precision == "bf16" and not cpu_has_bf16_products():
+            print(f"  {case}: skipped, this CPU ({torch.backends.cpu.get_cpu_capability()}) has no bfloat16 matrix "
+                  "units (training refuses precision bf16 here)", flush=True)
+            continue
         ours, trainer, in_loop = arise_sps(config)
         update_ms, env_ms = bare_costs(trainer, config)
         floor_ms = update_flops(trainer, config) / matmul_flops_per_s(config) * 1e3

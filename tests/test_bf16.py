@@ -4,14 +4,18 @@ import numpy as np
 import pytest
 import torch
 
+from arise import runtime
 from arise.algos.sac import SAC
 from arise.algos.td3 import TD3
-from arise.config import validate
+from arise.config import read_json, validate
+from arise.errors import ConfigError
 from arise.flat import flat_adam
 from arise.manual import twin_backward, twin_forward
 from arise.nets import TwinQCritic
+from arise.train import Trainer, resume, train
 
 from .test_ddpg import ACT, OBS, random_batch
+from .test_train import TINY
 
 
 def critic_and_batch(seed: int = 0) -> tuple[TwinQCritic, torch.Tensor]:
@@ -69,3 +73,20 @@ def test_bf16_updates_follow_float32_and_acting_stays_float32(algorithm) -> None
     moved32, moved16 = (agents[p].actor.flat_parameters - start for p in ("fp32", "bf16"))
     assert not torch.equal(moved32, moved16)  # it really ran in bfloat16
     assert torch.nn.functional.cosine_similarity(moved32, moved16, dim=0) > 0.95
+
+
+def test_training_refuses_bf16_on_a_cpu_without_bf16_products_and_a_resume_may_switch_to_fp32(
+        tmp_path, monkeypatch) -> None:
+    values = {**TINY, "algorithm": "sac", "actor_batch_norm": False, "critic_batch_norm": False, "epochs": 1,
+              "precision": "bf16"}
+    monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: True)
+    train(validate(values), tmp_path, "r")  # a bf16 run, made where bf16 is native
+    monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: False)  # ... and resumed on an AVX2 CPU
+    with pytest.raises(ConfigError, match=r"precision bf16 needs a CPU with bfloat16 matrix units .*"
+                                          r"use --set precision=fp32"):
+        Trainer(validate(values), tmp_path / "new")
+    assert not (tmp_path / "new").exists()
+    with pytest.raises(ConfigError, match="precision=fp32"):
+        resume(tmp_path / "r", ["epochs=2"])
+    assert resume(tmp_path / "r", ["epochs=2", "precision=fp32"]).history[-1]["step"] == 2 * TINY["steps"]
+    assert read_json(tmp_path / "r" / "config.json")["precision"] == "fp32"

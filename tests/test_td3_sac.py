@@ -3,7 +3,7 @@ import pytest
 import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
-from arise import checkpoint
+from arise import checkpoint, runtime
 from arise.algos.ddpg import DDPG
 from arise.algos.sac import SAC
 from arise.algos.td3 import TD3
@@ -98,7 +98,10 @@ def test_checkpoint_round_trip_gives_identical_behaviour(tmp_path, make) -> None
 @pytest.mark.slow
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 @pytest.mark.parametrize("algorithm", ["td3", "sac"])
-def test_solves_pendulum_within_20k_steps(tmp_path, algorithm: str, precision: str) -> None:
+def test_solves_pendulum_within_20k_steps(tmp_path, monkeypatch, algorithm: str, precision: str) -> None:
+    # bf16's learning is checked on every CPU: where bf16 products are not native, training refuses them
+    # as 16-65x slower, but they still compute
+    monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: True)
     config = load(f"{algorithm}/pendulum", ["plot=none", "seed=0", f"precision={precision}"])
     result = train(config, tmp_path, algorithm)
     assert config.total_steps <= 20_000

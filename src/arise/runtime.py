@@ -33,6 +33,15 @@ def keep_tensors_on_the_heap() -> bool:
         return False
 
 
+def cpu_has_bf16_products() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices natively (AVX-512 or AMX, through oneDNN).
+
+    Without it (an AVX2-only CPU: AMD Zen 3, older Intel) torch falls back to a reference kernel: a
+    [256, 256] x [256, 256] bf16 product took 27.7 ms against float32's 0.42 ms on this project's
+    AMD EPYC VM (docs/results.md)."""
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
 def ram_bytes() -> int:
     """This machine's physical memory."""
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from arise import checkpoint, runlock
+from arise import checkpoint, runlock, runtime
 from arise.algos import Algorithm, make_algorithm
 from arise.bodies import BodyProbe, EpisodeTracker, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
@@ -81,6 +81,10 @@ def check_device(config: RunConfig) -> str:
     if device == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device '{config.device}' requested but CUDA is not available here; "
                           "use --set device=cpu (or auto)")
+    if device == "cpu" and config.precision == "bf16" and not runtime.cpu_has_bf16_products():
+        raise ConfigError(f"precision bf16 needs a CPU with bfloat16 matrix units (AVX-512 or AMX); this one has "
+                          f"{torch.backends.cpu.get_cpu_capability()}, where bf16 products run 16-65x slower than "
+                          "float32: use --set precision=fp32 (a resume may change it)")
     return device
 
 

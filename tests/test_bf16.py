@@ -82,9 +82,10 @@ def test_training_refuses_bf16_on_a_cpu_without_bf16_products_and_a_resume_may_s
     monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: True)
     train(validate(values), tmp_path, "r")  # a bf16 run, made where bf16 is native
     monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: False)  # ... and resumed on an AVX2 CPU
-    with pytest.raises(ConfigError, match=r"precision bf16 needs a CPU with bfloat16 matrix units .*"
-                                          r"use --set precision=fp32"):
-        Trainer(validate(values), tmp_path / "new")
+    for device in ("cpu", "auto"):
+        with pytest.raises(ConfigError, match=r"precision bf16 needs a CPU with bfloat16 matrix units .*"
+                                              r"use --set precision=fp32"):
+            Trainer(validate({**values, "device": device}), tmp_path / "new")
     assert not (tmp_path / "new").exists()
     with pytest.raises(ConfigError, match="precision=fp32"):
         resume(tmp_path / "r", ["epochs=2"])

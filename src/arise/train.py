@@ -77,8 +77,8 @@ class TrainResult:
 def check_device(config: RunConfig) -> str:
     device = config.torch_device
     if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    elif device == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device '{config.device}' requested but CUDA is not available here; "
                           "use --set device=cpu (or auto)")
     if device == "cpu" and config.precision == "bf16" and not runtime.cpu_has_bf16_products():

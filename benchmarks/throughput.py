@@ -31,8 +31,8 @@ import torch
 
 from arise.config import RunConfig, load
 from arise.envs import make_env, resolve
-from arise.runtime import cpu_has_bf16_products
-from arise.train import Trainer
+from arise.errors import ConfigError
+from arise.train import Trainer, check_device
 
 # case: (preset, arise-only overrides); SB3 always runs float32
 CASES = {"ddpg-report": ("ddpg/report", []), "td3": ("td3/humanoid-mujoco", []),
@@ -183,9 +183,10 @@ def main() -> None:
     rows, loops = [], []
     for case in args.cases:
         config = bench_config(case, args.steps)
-        if config.precision == "bf16" and not cpu_has_bf16_products():
-            print(f"  {case}: skipped, this CPU ({torch.backends.cpu.get_cpu_capability()}) has no bfloat16 matrix "
-                  "units (training refuses precision bf16 here)", flush=True)
+        try:
+            check_device(config)  # training's own refusals: bf16 on a CPU without bfloat16 matrix units
+        except ConfigError as refusal:
+            print(f"  {case}: skipped, {refusal}", flush=True)
             continue
         ours, trainer, in_loop = arise_sps(config)
         update_ms, env_ms = bare_costs(trainer, config)

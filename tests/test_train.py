@@ -27,6 +27,17 @@ def test_run_directory_holds_config_metrics_checkpoints_and_plots(tmp_path) -> N
     assert len(result.evaluations) == 3
 
 
+def test_sac_runs_log_their_temperature_and_entropy_to_the_csv(tmp_path) -> None:
+    config = {**TINY, "algorithm": "sac", "epochs": 2, "warm_up": 150, "alpha_learning_rate": 0.05}
+    train(validate(config), tmp_path, "s")
+    columns = read_csv(tmp_path / "s" / "metrics.csv")
+    alpha, entropy = columns["train/alpha"], columns["train/entropy"]
+    assert np.isnan(alpha[0]) and np.isnan(entropy[0])  # warm-up: no updates yet
+    assert 0 < alpha[1] < 1 and np.isfinite(entropy[1])  # initial_alpha 1 falls towards the target entropy
+    train(validate(TINY), tmp_path, "d")
+    assert "train/alpha" not in read_csv(tmp_path / "d" / "metrics.csv")  # DDPG has no temperature
+
+
 def test_same_seed_gives_identical_losses(tmp_path) -> None:
     first = train(validate(TINY), tmp_path, "one").history
     second = train(validate(TINY), tmp_path, "two").history

@@ -22,6 +22,8 @@ EPOCH_FIELDS = [
     "train/critic_loss", "train/actor_loss", "train/q_mean", "train/actor_lr", "train/critic_lr",
     "eval/mean_return", "eval/std_return", "eval/mean_length", "eval/falls",
 ]
+# statistics an algorithm's update returns beyond EPOCH_FIELDS' losses (SAC's temperature and entropy)
+ALGORITHM_FIELDS = {"sac": ["train/alpha", "train/entropy"]}
 EPISODE_FIELDS = ["episode", "step", "return", "length", "terminated"]
 
 

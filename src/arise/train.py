@@ -28,7 +28,16 @@ from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_n
 from arise.envs import NonFiniteGuard, make_env, space_dims
 from arise.errors import CheckpointError, ConfigError, DivergedError, SimulatorError
 from arise.evaluate import Evaluation, evaluate
-from arise.log import EPISODE_FIELDS, EPOCH_FIELDS, CsvLog, TensorBoardLog, replace_rows, rows_up_to, run_config_path
+from arise.log import (
+    ALGORITHM_FIELDS,
+    EPISODE_FIELDS,
+    EPOCH_FIELDS,
+    CsvLog,
+    TensorBoardLog,
+    replace_rows,
+    rows_up_to,
+    run_config_path,
+)
 from arise.policy import policy_payload
 from arise.runtime import configure, ram_bytes
 
@@ -207,8 +216,9 @@ class Trainer:
             if rows is not None:
                 replace_rows(self.run_dir / name, rows)
         body = metric_names(self.tracker.probe)
-        self.metrics = CsvLog(self.run_dir / "metrics.csv", [*EPOCH_FIELDS, *(f"rollout/{m}" for m in body),
-                                                             *(f"eval/{m}" for m in body)])
+        self.metrics = CsvLog(self.run_dir / "metrics.csv", [
+            *EPOCH_FIELDS, *ALGORITHM_FIELDS.get(self.config.algorithm, []), *(f"rollout/{m}" for m in body),
+            *(f"eval/{m}" for m in body)])
         self.episode_log = CsvLog(self.run_dir / "episodes.csv", [*EPISODE_FIELDS, *body])
         self.tensorboard = TensorBoardLog(self.run_dir / "tb") if self.config.plot in (
             "tensorboard", "tensorflow", "all") else None

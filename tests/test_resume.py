@@ -381,3 +381,19 @@ def test_a_resume_may_turn_on_critic_conservatism_and_it_changes_what_the_critic
     plain = resume(tmp_path / "plain", ["epochs=5"])
     conservative = resume(tmp_path / "conservative", ["epochs=5", "critic_conservatism=1"])  # not refused
     assert [r["train/q_mean"] for r in conservative.history] != [r["train/q_mean"] for r in plain.history]
+
+
+def test_a_resume_may_lower_the_learning_rates_from_its_first_epoch_on(tmp_path) -> None:
+    import shutil
+
+    values = {**BASE, "algorithm": "sac", "epochs": 3, "checkpoint_interval": 3, "actor_learning_rate": 3e-4,
+              "critic_learning_rate": 3e-4}
+    train(validate(values), tmp_path, "plain")
+    shutil.copytree(tmp_path / "plain", tmp_path / "settled")
+    plain = resume(tmp_path / "plain", ["epochs=6"])
+    settled = resume(tmp_path / "settled", ["epochs=6", "actor_learning_rate=1e-4", "lr_decay_milestones=[5]"])
+    assert [r["train/actor_lr"] for r in plain.history] == [3e-4] * 3
+    assert [r["train/actor_lr"] for r in settled.history] == pytest.approx([1e-4, 1e-4, 5e-5])
+    assert [r["train/critic_lr"] for r in settled.history] == pytest.approx([3e-4, 3e-4, 1.5e-4])
+    assert [r["train/actor_loss"] for r in settled.history] != [r["train/actor_loss"] for r in plain.history]
+    assert json.loads((tmp_path / "settled" / "config.json").read_text())["actor_learning_rate"] == 1e-4

@@ -245,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--runs-dir", type=given, help=f"where run directories go (default: {RUNS_DIR})")
     train.add_argument("--help-config", action="store_true", help="list every config key and exit")
     train.add_argument("--resume", type=given, metavar="RUN_DIR", help="continue a run from its latest checkpoint "
-                       "(--set may change epochs, logging and checkpointing, not learning)")
+                       "(--set may change epochs, logging, checkpointing and the few settings its error lists)")
     train.set_defaults(func=_train)
 
     ev = sub.add_parser("evaluate", help="evaluate a saved agent deterministically",

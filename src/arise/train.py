@@ -55,7 +55,9 @@ RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_epis
                          "resume_anchor_tau", "resume_anchor_updates", "resume_conservatism", "precision",
                          "max_nonfinite", "critic_loss_limit"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
-RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights"}
+# (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
+RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights", "actor_learning_rate", "critic_learning_rate",
+                      "lr_decay_milestones", "lr_decay_factor"}
 RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
 
 

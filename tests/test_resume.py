@@ -229,6 +229,24 @@ def test_a_checkpoint_without_a_whole_epoch_count_is_refused(tmp_path, capsys) -
     assert "has no whole epoch count (got 'one')" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("damage", [{"rng": {}}, {"rng": {"torch": "x"}}, {"progress": {}}, {"progress": "x"},
+                                    {"progress": "best_eval"}, {"step": "abc"}, {"step": -1}, {"config": "x"}])
+def test_a_checkpoint_with_malformed_counters_is_refused_before_a_file_changes(tmp_path, capsys, damage) -> None:
+    from arise import checkpoint
+
+    train(validate({**BASE, "epochs": 2}), tmp_path, "r")
+    latest = tmp_path / "r" / "checkpoints" / "latest.pt"
+    saved = {k: v for k, v in checkpoint.load(latest).items() if k != "format"}
+    if damage == {"progress": "best_eval"}:  # a checkpoint that trained a whole epoch, then failed to compare
+        damage = {"progress": {**saved["progress"], "best_eval": "x"}}
+    checkpoint.save({**saved, **damage}, latest)
+    before = files_of(tmp_path / "r")
+    assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=3"]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert "damaged" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert files_of(tmp_path / "r") == before  # the logs' rows are all kept
+
+
 def files_of(run_dir) -> dict[str, bytes]:
     return {path.name: path.read_bytes() for path in (run_dir / "config.json", run_dir / "metrics.csv",
                                                       run_dir / "episodes.csv", run_dir / "checkpoints" / "latest.pt")}
@@ -257,7 +275,9 @@ def test_a_resume_that_fails_on_a_damaged_log_changes_no_file(tmp_path, capsys) 
         handle.write(",".join(["3", "300"] + [""] * 20) + "\n")
     episodes = tmp_path / "r" / "episodes.csv"
     header, rows = episodes.read_bytes().split(b"\n", 1)
-    for damage in (b"1,2\n", b"\xff\xfe,1\n"):  # a row of the wrong length; bytes that are not UTF-8
+    first = rows.split(b"\n", 1)[0].split(b",")
+    unstepped = [b",".join([first[0], step, *first[2:]]) + b"\n" for step in (b"", b"nan")]  # else cut, as later
+    for damage in (b"1,2\n", b"\xff\xfe,1\n", *unstepped):  # a row of the wrong length; bytes not UTF-8
         episodes.write_bytes(header + b"\n" + damage + rows)
         before = files_of(tmp_path / "r")
         assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=7"]) == EXIT_USER_ERROR

@@ -118,7 +118,16 @@ def rows_up_to(path: Path, column: str, last: float) -> list[list[str]] | None:
         raise AriseError(f"'{path}' has no {column} column: it is not a file arise wrote, or its header is damaged")
     index = header.index(column)
     return [header] + [row for number, row in enumerate(body, start=2)
-                       if _number(path, number, column, row[index]) <= last]
+                       if _count(path, number, column, row[index]) <= last]
+
+
+def _count(path: Path, number: int, column: str, cell: str) -> float:
+    """A cell that must hold a number (a row's step): empty or NaN is damage, not a row to drop."""
+    value = _number(path, number, column, cell)
+    if not math.isfinite(value):
+        raise AriseError(f"'{path}' line {number}, column {column}: {cell!r} is not a step count; the file is "
+                         "damaged: repair or remove that line")
+    return value
 
 
 def replace_rows(path: Path, rows: list[list[str]]) -> None:

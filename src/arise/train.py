@@ -7,6 +7,7 @@ episodes.csv, TensorBoard events, checkpoints and plots; nothing in an existing 
 
 from __future__ import annotations
 
+import math
 import random
 import time
 from collections import deque
@@ -270,19 +271,12 @@ class Trainer:
         """Continue from a checkpoint of this run; returns the epoch to start at."""
         checkpoint.load_agent_state(self.agent, payload["agent"], f"the checkpoint of {self.run_dir} does not fit "
                                     "its config's networks", "it is not this run's checkpoint")
-        self.step, self.episodes = payload["step"], payload["episodes"]
-        progress = payload["progress"]
-        self.best_eval = progress["best_eval"]
-        self.recent_returns.extend(progress["recent_returns"])
-        self.elapsed_before = progress["elapsed_s"]
-        # max_nonfinite holds for the whole run (checkpoints before these counts were saved: from zero)
-        self.guard.count = progress.get("nonfinite", 0)
-        self.nonfinite_logged = progress.get("nonfinite_logged", 0)
-        torch.set_rng_state(payload["rng"]["torch"])
-        if "cuda" in payload["rng"] and self.device.startswith("cuda"):
-            torch.cuda.set_rng_state(payload["rng"]["cuda"])
-        self.env.action_space.np_random.bit_generator.state = payload["rng"]["action_space"]
-        self.episode_start = payload["rng"]["episode_start"]
+        try:  # before any file is written: the step decides which logged rows are kept
+            progress = self._restore_counters(payload)
+        except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as error:
+            raise CheckpointError(f"the checkpoint of {self.run_dir} has malformed counters or random generator "
+                                  f"states ({checkpoint.mismatch(error)}): it is damaged; restore "
+                                  "checkpoints/latest.pt from a copy, or start a new run") from None
         memory = self.saved_memory(payload)
         if memory is not None:
             try:
@@ -305,6 +299,29 @@ class Trainer:
                 self.agent.start_anchor(updates)
                 print(f"the policy is held near a trailing copy of itself for {updates} updates (resume_anchor)")
         return int(payload["epoch"])
+
+    def _restore_counters(self, payload: dict[str, Any]) -> dict[str, Any]:
+        """Counters, progress and random generators from a checkpoint; returns its progress. Raises
+        KeyError/TypeError/ValueError where one is missing or of the wrong kind."""
+        step, episodes, progress = payload["step"], payload["episodes"], payload["progress"]
+        if not (is_whole_number(step) and step >= 0 and is_whole_number(episodes) and episodes >= 0):
+            raise ValueError(f"step {step!r} and episodes {episodes!r} must be whole counts")
+        best_eval = progress["best_eval"]
+        if not isinstance(best_eval, int | float) or math.isnan(best_eval):
+            raise ValueError(f"best_eval {best_eval!r} is not a return")
+        self.step, self.episodes, self.best_eval = int(step), int(episodes), float(best_eval)
+        self.recent_returns.extend(float(value) for value in progress["recent_returns"])
+        self.elapsed_before = float(progress["elapsed_s"])
+        # max_nonfinite holds for the whole run (checkpoints before these counts were saved: from zero)
+        self.guard.count = int(progress.get("nonfinite", 0))
+        self.nonfinite_logged = int(progress.get("nonfinite_logged", 0))
+        rng = payload["rng"]
+        torch.set_rng_state(rng["torch"])
+        if "cuda" in rng and self.device.startswith("cuda"):
+            torch.cuda.set_rng_state(rng["cuda"])
+        self.env.action_space.np_random.bit_generator.state = rng["action_space"]
+        self.episode_start = rng["episode_start"]
+        return progress
 
     def saved_memory(self, payload: dict[str, Any]) -> dict[str, Any] | None:
         """The replay memory saved with this checkpoint: inline (older checkpoints) or memory.pt with
@@ -589,6 +606,9 @@ def _resume(run_dir: Path, config_path: Path, overrides: list[str] | None,
 
     config = load(config_path, overrides)
     payload = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
+    if not isinstance(payload["config"], dict):
+        raise CheckpointError(f"the checkpoint of {run_dir} holds no config (a {type(payload['config']).__name__}): "
+                              "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run")
     saved = validate(payload["config"], source=f"config stored in {run_dir}")
     changed = {k for k in set(RunConfig.model_fields) - RESUMABLE_CHANGES if getattr(config, k) != getattr(saved, k)}
     if changed & {"algorithm", "env"} and not overrides_touch(overrides, changed & {"algorithm", "env"}):

@@ -7,9 +7,9 @@ import pytest
 
 from arise.aggregate import bootstrap_ci, iqm, load_groups, table
 from arise.cli import EXIT_USER_ERROR, main
-from arise.errors import CheckpointError, ConfigError
+from arise.errors import AriseError, CheckpointError, ConfigError
 from arise.log import read_csv
-from arise.sweep import load_study, run_sweep
+from arise.sweep import load_study, run_sweep, write_summary
 
 TINY = {"epochs": 2, "steps": 50, "warm_up": 20, "batch_size": 8, "actor_layers": [8, 8], "critic_layers": [8, 8],
         "eval_interval": 1, "eval_episodes": 1, "plot": "none"}
@@ -87,6 +87,22 @@ def test_sweep_runs_summarises_and_resumes_an_interrupted_sweep(tmp_path) -> Non
     assert outcomes[longer.runs[0].name] == "resumed"  # checkpoint at epoch 2 of 3: continued
     assert read_csv(sweep / longer.runs[0].name / "metrics.csv")["step"] == [50, 100, 150]
     assert set(run_sweep(longer, sweep, workers=1).values()) == {"skipped"}
+
+
+def test_a_damaged_metrics_file_leaves_the_summary_as_it_was(tmp_path) -> None:
+    study = load_study(write_study(tmp_path, seeds=1, set=TINY))
+    sweep = tmp_path / "sweep"
+    run_sweep(study, sweep, workers=1)
+    summary = (sweep / "summary.csv").read_bytes()
+    metrics = sweep / study.runs[0].name / "metrics.csv"
+    header, *rows = metrics.read_text().splitlines()
+    last = rows[-1].split(",")
+    # a row of the wrong length (not the last: that one is taken as cut short by a kill); a last row without a step
+    for damaged in ([*rows, "junk", rows[-1]], [*rows, ",".join([last[0], "", *last[2:]])]):
+        metrics.write_text("\n".join([header, *damaged]) + "\n")
+        with pytest.raises(AriseError, match="damaged"):
+            write_summary(study, sweep)
+        assert (sweep / "summary.csv").read_bytes() == summary
 
 
 def test_a_study_whose_settings_changed_is_refused_before_its_old_runs_are_filed_under_them(tmp_path) -> None:

@@ -11,9 +11,9 @@ from their last checkpoint. Runs go to local processes, one per core by default,
 
 from __future__ import annotations
 
-import csv
 import itertools
 import json
+import math
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 from arise import checkpoint, runlock
 from arise.config import RunConfig, check_plain_name, is_whole_number, read_json, validate
 from arise.envs import resolve
-from arise.errors import CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
+from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
 
 if TYPE_CHECKING:
     from arise.train import EvaluationCallback
@@ -208,18 +208,20 @@ def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None, ray_add
 
 
 def write_summary(study: Study, sweep_dir: Path) -> Path:
-    from arise.log import read_csv
+    from arise.log import read_csv, replace_rows
 
+    rows = [["run", "group", "seed", "steps", "final_eval", "best_eval"]]
+    for run in study.runs:  # every file read before summary.csv is replaced: a damaged one leaves it as it was
+        metrics = sweep_dir / run.name / "metrics.csv"
+        columns = read_csv(metrics) if metrics.is_file() else {}  # a run that diverged before logging
+        evals = [v for v in columns.get("eval/mean_return", []) if v == v]
+        if evals and not math.isfinite(steps := columns["step"][-1]):
+            raise AriseError(f"'{metrics}' ends in a row whose step is {steps}: the file is damaged: repair or "
+                             "remove that line")
+        rows.append([run.name, run.group, run.config.seed, int(columns["step"][-1]) if evals else 0,
+                     f"{evals[-1]:.6g}" if evals else "", f"{max(evals):.6g}" if evals else ""])
     path = sweep_dir / "summary.csv"
-    with path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["run", "group", "seed", "steps", "final_eval", "best_eval"])
-        for run in study.runs:
-            metrics = sweep_dir / run.name / "metrics.csv"
-            columns = read_csv(metrics) if metrics.is_file() else {}  # a run that diverged before logging
-            evals = [v for v in columns.get("eval/mean_return", []) if v == v]
-            writer.writerow([run.name, run.group, run.config.seed, int(columns["step"][-1]) if evals else 0,
-                             f"{evals[-1]:.6g}" if evals else "", f"{max(evals):.6g}" if evals else ""])
+    replace_rows(path, rows)
     (sweep_dir / "sweep.json").write_text(json.dumps({"name": study.name, "runs": [r.name for r in study.runs]},
                                                      indent=2) + "\n")
     return path

@@ -267,6 +267,9 @@ def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, ca
         assert main(command) == EXIT_USER_ERROR
         err = capsys.readouterr().err
         assert "line 2, column epoch: 'abc' is not a number" in err and "Traceback" not in err
+    metrics.write_text("step,eval/mean_return\n100,-5\n200,-3\n")  # not a file arise wrote
+    assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == EXIT_USER_ERROR
+    assert "has no train/critic_loss column" in capsys.readouterr().err
     metrics.write_text(lines[0] + "\n")  # no epoch logged yet
     assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == EXIT_USER_ERROR
     assert "has no evaluation yet" in capsys.readouterr().err

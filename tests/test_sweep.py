@@ -198,6 +198,10 @@ def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys
         (changed / "config.json").write_text(json.dumps({**config, "seed": 7, key: value}))
         assert main(["plot", seeds[0], str(changed), "--seeds-of", "x"]) == EXIT_USER_ERROR
         assert f"differ in {key}: only runs" in capsys.readouterr().err
+    edited = shutil.copytree(tmp_path / "s1", tmp_path / "seed-list")
+    (edited / "config.json").write_text(json.dumps({**json.loads((edited / "config.json").read_text()), "seed": [1]}))
+    assert main(["plot", seeds[0], str(edited), "--seeds-of", "x"]) == EXIT_USER_ERROR
+    assert "gives seed [1], not a whole number" in capsys.readouterr().err
     # a run started before a key existed has that key's default: it pools with runs that name it
     older = json.loads((tmp_path / "s1" / "config.json").read_text())
     assert older.pop("n_step") == 1

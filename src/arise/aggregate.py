@@ -95,7 +95,7 @@ def sweep_runs(sweep_dir: Path) -> list[str]:
 def check_same_configuration(paths: list[Path]) -> None:
     """Runs pooled as seeds must differ only in their seed and in what a resume may change without changing
     what is learnt (epochs, intervals, threads, precision...): else their band would mix configurations."""
-    from arise.config import RunConfig
+    from arise.config import RunConfig, is_whole_number
     from arise.train import RESUMABLE_BOOKKEEPING
 
     defaults = {name: field.default for name, field in RunConfig.model_fields.items()}
@@ -106,6 +106,10 @@ def check_same_configuration(paths: list[Path]) -> None:
                              "run directories")
         configs[path] = {**defaults, **read_run_config(path)}  # a key added since the run started: its default
     seeds = [configs[path].get("seed") for path in paths]
+    for path, seed in zip(paths, seeds, strict=True):
+        if not is_whole_number(seed):
+            raise AriseError(f"'{path / 'config.json'}' gives seed {seed!r}, not a whole number: the file was edited "
+                             "or is damaged; restore its seed")
     if len(set(seeds)) < len(seeds):
         raise AriseError(f"runs with the same seed cannot be pooled as seeds (seeds {seeds}); drop the repeats")
     first, *others = paths
@@ -128,6 +132,9 @@ def groups_of(runs: list[tuple[str, Path]]) -> dict[str, Group]:
         for (_, run), columns in zip([r for r in runs if r[0] == label], tables, strict=True):
             if not {"step", "eval/mean_return"} <= columns.keys() or all(v != v for v in columns["eval/mean_return"]):
                 raise AriseError(f"'{run}' has no evaluation yet (metrics.csv): plot runs that have evaluated")
+            if "train/critic_loss" not in columns:
+                raise AriseError(f"'{run / 'metrics.csv'}' has no train/critic_loss column: it is not a file arise "
+                                 "wrote, or its header is damaged")
         evaluations = [{s: r for s, r in zip(t["step"], t["eval/mean_return"], strict=True) if r == r}
                        for t in tables]
         shared = sorted(set.intersection(*(set(e) for e in evaluations)))  # runs may evaluate at other steps

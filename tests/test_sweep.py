@@ -155,6 +155,8 @@ def test_plot_aggregates_a_sweep(tmp_path, capsys) -> None:
     assert table(groups).count("\n") == 3 and "mean over the run" in table(groups)
     assert main(["plot", str(sweep), "--title", "tiny"]) == 0
     assert (sweep / "tiny.png").stat().st_size > 1000 and "IQM" in (sweep / "tiny.md").read_text()
+    assert main(["plot", str(sweep), "--title", "SAC/x: y"]) == 0  # a title is not a path
+    assert (sweep / "SAC_x_ y.png").is_file() and not (sweep / "SAC").exists()
     # a second sweep beside it (e.g. a tuned config against the preset): groups named after their sweeps
     other = tmp_path / "other"
     run_sweep(load_study(write_study(tmp_path, seeds=[0])), other, workers=1)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -177,7 +178,9 @@ def _plot(args: argparse.Namespace) -> None:
     paths = [Path(p) for p in args.paths]
     groups = load_groups(paths, args.seeds_of)
     title = args.title or args.seeds_of or Path(os.path.abspath(paths[0])).name
-    out = Path(args.out) if args.out else paths[0] / f"{title}.png"
+    # the title names the default file: a title holding a path ("plots/learning_curve") must not reach one
+    file_name = re.sub(r'[/\\:*?"<>|]+', "_", title).strip(" ._") or "plot"
+    out = Path(args.out) if args.out else paths[0] / f"{file_name}.png"
     if out.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise AriseError(f"--out '{out}': give a .png, .pdf or .svg file")
     notes = out.with_suffix(".md")

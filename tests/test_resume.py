@@ -187,8 +187,15 @@ def test_a_metrics_row_cut_short_by_a_kill_is_dropped_on_resume(tmp_path) -> Non
 
 def test_resume_names_what_is_wrong_with_the_directory_or_its_checkpoint(tmp_path, capsys) -> None:
     assert main(["train", "--resume", str(tmp_path / "nowhere")]) == EXIT_USER_ERROR
+    assert "nowhere' not found: give a run directory" in capsys.readouterr().err
+    assert main(["train", "--resume", str(tmp_path)]) == EXIT_USER_ERROR
     assert "is not a run directory (it has no config.json)" in capsys.readouterr().err
     train(validate({**BASE, "epochs": 1}), tmp_path, "r")
+    latest = (tmp_path / "r" / "checkpoints" / "latest.pt").read_bytes()
+    (tmp_path / "r" / "checkpoints" / "latest.pt").write_bytes(b"")
+    assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
+    assert "is corrupt or not an arise checkpoint (an empty file)" in capsys.readouterr().err
+    (tmp_path / "r" / "checkpoints" / "latest.pt").write_bytes(latest)
     policy = tmp_path / "policy.pt"
     assert main(["export", str(tmp_path / "r"), "--out", str(policy)]) == 0
     (tmp_path / "r" / "checkpoints" / "latest.pt").write_bytes(policy.read_bytes())

@@ -71,7 +71,8 @@ def load(path: str | Path, which: str = LATEST, mmap: bool = False, needs: tuple
     except Exception as error:  # torch's readers raise anything on garbage: KeyError, IndexError, OSError...
         if isinstance(error, RuntimeError) and _out_of_memory(error):  # torch's allocator says so this way
             raise MemoryError(str(error).splitlines()[0]) from error
-        raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({_reason(error)}); "
+        reason = "an empty file" if file.stat().st_size == 0 else _reason(error)
+        raise CheckpointError(f"checkpoint '{file}' is corrupt or not an arise checkpoint ({reason}); "
                               "use another checkpoint or retrain") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT_VERSION:
         raise CheckpointError(f"checkpoint '{file}' is not an arise checkpoint of format {FORMAT_VERSION}")

@@ -162,6 +162,8 @@ def read_csv(path: Path) -> dict[str, list[float]]:
 def run_config_path(run_dir: Path) -> Path:
     """A run directory's config.json, or a one-line AriseError where `run_dir` has none."""
     path = run_dir / "config.json"
+    if not run_dir.exists():
+        raise AriseError(f"'{run_dir}' not found: give a run directory (runs/<name>)")
     if not path.is_file():
         raise AriseError(f"'{run_dir}' is not a run directory (it has no config.json): give a directory that "
                          "arise train created")

@@ -195,6 +195,10 @@ def test_resume_names_what_is_wrong_with_the_directory_or_its_checkpoint(tmp_pat
     (tmp_path / "r" / "checkpoints" / "latest.pt").write_bytes(b"")
     assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
     assert "is corrupt or not an arise checkpoint (an empty file)" in capsys.readouterr().err
+    (tmp_path / "r" / "checkpoints" / "latest.pt").unlink()
+    assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=2"]) == EXIT_USER_ERROR
+    assert "has no checkpoints/latest.pt (no checkpoint written yet, or it was moved); to go on from its best.pt, " \
+           "copy it to latest.pt" in capsys.readouterr().err
     (tmp_path / "r" / "checkpoints" / "latest.pt").write_bytes(latest)
     policy = tmp_path / "policy.pt"
     assert main(["export", str(tmp_path / "r"), "--out", str(policy)]) == 0

@@ -605,6 +605,12 @@ def _resume(run_dir: Path, config_path: Path, overrides: list[str] | None,
     from arise.config import load
 
     config = load(config_path, overrides)
+    directory = run_dir / checkpoint.CHECKPOINT_DIR
+    if not (directory / checkpoint.LATEST).is_file():
+        best = (f"; to go on from its {checkpoint.BEST}, copy it to {checkpoint.LATEST}"
+                if (directory / checkpoint.BEST).is_file() else "")
+        raise CheckpointError(f"{run_dir} has no {checkpoint.CHECKPOINT_DIR}/{checkpoint.LATEST} (no checkpoint "
+                              f"written yet, or it was moved){best}; or start the run again")
     payload = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
     if not isinstance(payload["config"], dict):
         raise CheckpointError(f"the checkpoint of {run_dir} holds no config (a {type(payload['config']).__name__}): "

@@ -161,6 +161,12 @@ def test_train_evaluate_and_reload(tmp_path, capsys) -> None:
     rows = (tmp_path / "b" / "metrics.csv").read_text().splitlines()
     assert len(rows) == 2 and "eval/mean_return" in rows[0]
 
+    code, _, err = run_cli(["train", "--runs-dir", str(tmp_path), "--name", "d", *TINY, "--set",
+                            "env=inverted-pendulum", "--set", "load_weights=true", "--set", f"weights_path={run}"],
+                           capsys)
+    assert code == EXIT_USER_ERROR and "is for obs/act dims 3/1, this env has 4/1: give weights_path a checkpoint " \
+        "trained on this env" in err and not (tmp_path / "d").exists()
+
     # a path kept in params.json with load_weights false trains from scratch, and says so
     code, out, _ = run_cli(["train", "--runs-dir", str(tmp_path), "--name", "c", *TINY,
                             "--set", f"weights_path={run}"], capsys)

@@ -143,7 +143,8 @@ def load_agent_weights(agent: Algorithm, path: str, obs_dim: int, act_dim: int) 
     payload = checkpoint.load(path)
     if (payload.get("obs_dim"), payload.get("act_dim")) != (obs_dim, act_dim):
         raise CheckpointError(f"checkpoint '{path}' is for obs/act dims {payload.get('obs_dim')}/"
-                              f"{payload.get('act_dim')}, this env has {obs_dim}/{act_dim}")
+                              f"{payload.get('act_dim')}, this env has {obs_dim}/{act_dim}: give weights_path a "
+                              "checkpoint trained on this env, or set env to the one it was trained on")
     if broken := checkpoint.nonfinite_entries(payload.get("agent")):
         raise CheckpointError(f"checkpoint '{path}' holds NaN/inf in {', '.join(broken[:3])} (a diverged agent): "
                               "set weights_path to an earlier checkpoint")

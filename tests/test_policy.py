@@ -120,7 +120,7 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
         result = evaluate(agent, env, 3, seed=0, tracker=EpisodeTracker(make_probe(env)))
     finally:
         env.close()
-    assert result.mean_length == 1000 and result.mean >= 6000  # walking; shipped at 2.2M steps: 6,146 here
+    assert result.mean_length == 1000 and result.mean >= 6000  # walking; shipped at 2.3M steps: 6,173 here
 
 
 def test_the_camera_follows_the_walker() -> None:

@@ -215,10 +215,11 @@ def write_summary(study: Study, sweep_dir: Path) -> Path:
         metrics = sweep_dir / run.name / "metrics.csv"
         columns = read_csv(metrics) if metrics.is_file() else {}  # a run that diverged before logging
         evals = [v for v in columns.get("eval/mean_return", []) if v == v]
-        if evals and not math.isfinite(steps := columns["step"][-1]):
+        steps = columns["step"][-1] if evals else 0
+        if not math.isfinite(steps):
             raise AriseError(f"'{metrics}' ends in a row whose step is {steps}: the file is damaged: repair or "
                              "remove that line")
-        rows.append([run.name, run.group, run.config.seed, int(columns["step"][-1]) if evals else 0,
+        rows.append([run.name, run.group, run.config.seed, int(steps),
                      f"{evals[-1]:.6g}" if evals else "", f"{max(evals):.6g}" if evals else ""])
     path = sweep_dir / "summary.csv"
     replace_rows(path, rows)

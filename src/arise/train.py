@@ -60,6 +60,7 @@ RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_epis
 RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights", "actor_learning_rate", "critic_learning_rate",
                       "lr_decay_milestones", "lr_decay_factor"}
 RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
+DAMAGED_CHECKPOINT_FIX = "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run"
 
 
 def reward_shaping(config: RunConfig, probe: BodyProbe | None) -> Callable[[dict[str, Any]], float] | None:
@@ -276,8 +277,7 @@ class Trainer:
             progress = self._restore_counters(payload)
         except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as error:
             raise CheckpointError(f"the checkpoint of {self.run_dir} has malformed counters or random generator "
-                                  f"states ({checkpoint.mismatch(error)}): it is damaged; restore "
-                                  "checkpoints/latest.pt from a copy, or start a new run") from None
+                                  f"states ({checkpoint.mismatch(error)}): {DAMAGED_CHECKPOINT_FIX}") from None
         memory = self.saved_memory(payload)
         if memory is not None:
             try:
@@ -615,7 +615,7 @@ def _resume(run_dir: Path, config_path: Path, overrides: list[str] | None,
     payload = checkpoint.load(run_dir, needs=checkpoint.TRAINING_KEYS)
     if not isinstance(payload["config"], dict):
         raise CheckpointError(f"the checkpoint of {run_dir} holds no config (a {type(payload['config']).__name__}): "
-                              "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run")
+                              f"{DAMAGED_CHECKPOINT_FIX}")
     saved = validate(payload["config"], source=f"config stored in {run_dir}")
     changed = {k for k in set(RunConfig.model_fields) - RESUMABLE_CHANGES if getattr(config, k) != getattr(saved, k)}
     if changed & {"algorithm", "env"} and not overrides_touch(overrides, changed & {"algorithm", "env"}):
@@ -628,8 +628,8 @@ def _resume(run_dir: Path, config_path: Path, overrides: list[str] | None,
         raise ConfigError(f"--resume cannot change {', '.join(sorted(changed))}: only "
                           f"{', '.join(sorted(RESUMABLE_CHANGES))}; start a new run instead")
     if broken := checkpoint.nonfinite_entries(payload["agent"]):  # arise never saves one: the file was changed
-        raise CheckpointError(f"the checkpoint of {run_dir} holds NaN/inf in {', '.join(broken[:3])}: it is damaged; "
-                              "restore checkpoints/latest.pt from a copy, or start a new run")
+        raise CheckpointError(f"the checkpoint of {run_dir} holds NaN/inf in {', '.join(broken[:3])}: "
+                              f"{DAMAGED_CHECKPOINT_FIX}")
     done = payload["epoch"]
     if not is_whole_number(done) or done < 0:
         raise CheckpointError(f"the checkpoint of {run_dir} has no whole epoch count (got {done!r}): it is damaged; "

@@ -273,6 +273,12 @@ def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, ca
         assert main(command) == EXIT_USER_ERROR
         err = capsys.readouterr().err
         assert "line 2, column epoch: 'abc' is not a number" in err and "Traceback" not in err
+    stepless = lines[1].split(",")
+    stepless[1] = ""  # a row without its step: damage, not a row to plot at step NaN
+    metrics.write_text("\n".join([lines[0], ",".join(stepless), *lines[2:]]) + "\n")
+    for command in (["status", str(run)], ["plot", str(run), "--out", str(tmp_path / "p.png")]):
+        assert main(command) == EXIT_USER_ERROR
+        assert "line 2, column step: '' is not a step count" in capsys.readouterr().err
     metrics.write_text("step,eval/mean_return\n100,-5\n200,-3\n")  # not a file arise wrote
     assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == EXIT_USER_ERROR
     assert "has no train/critic_loss column" in capsys.readouterr().err

@@ -149,12 +149,13 @@ def _number(path: Path, number: int, column: str, cell: str) -> float:
 
 
 def read_csv(path: Path) -> dict[str, list[float]]:
-    """Columns of a metrics CSV as float lists (NaN where a cell is empty). A last row cut short (a
-    run killed while writing it) is left out; any other damage is a one-line AriseError."""
+    """Columns of a metrics CSV as float lists (NaN where a cell is empty, but for a row's step). A last
+    row cut short (a run killed while writing it) is left out; any other damage is a one-line AriseError."""
     if not path.is_file():
         raise AriseError(f"'{path}' not found: give a run directory that has finished an epoch")
     header, body = whole_rows(path)
-    columns = {key: [_number(path, number, key, cell) for number, cell in enumerate((r[i] for r in body), start=2)]
+    columns = {key: [(_count if key == "step" else _number)(path, number, key, cell)
+                     for number, cell in enumerate((r[i] for r in body), start=2)]
                for i, key in enumerate(header)}
     return columns if body else {}
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 from arise import checkpoint, runlock
 from arise.config import RunConfig, check_plain_name, is_whole_number, read_json, validate
 from arise.envs import resolve
-from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
+from arise.errors import CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
 
 if TYPE_CHECKING:
     from arise.train import EvaluationCallback
@@ -215,11 +214,7 @@ def write_summary(study: Study, sweep_dir: Path) -> Path:
         metrics = sweep_dir / run.name / "metrics.csv"
         columns = read_csv(metrics) if metrics.is_file() else {}  # a run that diverged before logging
         evals = [v for v in columns.get("eval/mean_return", []) if v == v]
-        steps = columns["step"][-1] if evals else 0
-        if not math.isfinite(steps):
-            raise AriseError(f"'{metrics}' ends in a row whose step is {steps}: the file is damaged: repair or "
-                             "remove that line")
-        rows.append([run.name, run.group, run.config.seed, int(steps),
+        rows.append([run.name, run.group, run.config.seed, int(columns["step"][-1]) if evals else 0,
                      f"{evals[-1]:.6g}" if evals else "", f"{max(evals):.6g}" if evals else ""])
     path = sweep_dir / "summary.csv"
     replace_rows(path, rows)

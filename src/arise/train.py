@@ -304,13 +304,11 @@ class Trainer:
     def _restore_counters(self, payload: dict[str, Any]) -> dict[str, Any]:
         """Counters, progress and random generators from a checkpoint; returns its progress. Raises
         KeyError/TypeError/ValueError where one is missing or of the wrong kind."""
-        step, episodes, progress = payload["step"], payload["episodes"], payload["progress"]
-        if not (is_whole_number(step) and step >= 0 and is_whole_number(episodes) and episodes >= 0):
-            raise ValueError(f"step {step!r} and episodes {episodes!r} must be whole counts")
+        progress = payload["progress"]  # the counters are whole numbers: _resume checked them
         best_eval = progress["best_eval"]
         if not isinstance(best_eval, int | float) or math.isnan(best_eval):
             raise ValueError(f"best_eval {best_eval!r} is not a return")
-        self.step, self.episodes, self.best_eval = int(step), int(episodes), float(best_eval)
+        self.step, self.episodes, self.best_eval = payload["step"], payload["episodes"], float(best_eval)
         self.recent_returns.extend(float(value) for value in progress["recent_returns"])
         self.elapsed_before = float(progress["elapsed_s"])
         # max_nonfinite holds for the whole run (checkpoints before these counts were saved: from zero)
@@ -630,10 +628,11 @@ def _resume(run_dir: Path, config_path: Path, overrides: list[str] | None,
     if broken := checkpoint.nonfinite_entries(payload["agent"]):  # arise never saves one: the file was changed
         raise CheckpointError(f"the checkpoint of {run_dir} holds NaN/inf in {', '.join(broken[:3])}: "
                               f"{DAMAGED_CHECKPOINT_FIX}")
+    for counter in ("epoch", "step", "episodes"):  # the step decides which logged rows a resume keeps
+        if not is_whole_number(value := payload[counter]) or value < 0:
+            raise CheckpointError(f"the checkpoint of {run_dir} has no whole {counter} count (got {value!r}): "
+                                  f"{DAMAGED_CHECKPOINT_FIX}")
     done = payload["epoch"]
-    if not is_whole_number(done) or done < 0:
-        raise CheckpointError(f"the checkpoint of {run_dir} has no whole epoch count (got {done!r}): it is damaged; "
-                              "use another checkpoint")
     if config.epochs <= done:
         raise ConfigError(f"{run_dir} has trained {done} epochs (its checkpoint's); give --set epochs=N with "
                           f"N > {done} to train on")

@@ -158,3 +158,32 @@ def test_an_evaluation_scores_a_policy_as_a_fresh_simulator_does(tmp_path) -> No
     assert len(scores) == 3 and scores[0] == scores[1] == scores[2]
     agent = load_agent(tmp_path / "r")[1]
     assert evaluate(agent, make_env("humanoid"), 3, config.seed).returns.tolist() == scores[0]
+
+
+def test_best_check_episodes_choose_best_pt_on_evaluation_and_held_out_episodes(tmp_path) -> None:
+    from arise import checkpoint
+    from arise.envs import make_env
+    from arise.evaluate import evaluate, load_agent
+
+    config = validate({**TINY, "seed": 6, "best_check_episodes": 2})
+    run = train(config, tmp_path, "run").run_dir
+    metrics = read_csv(run / "metrics.csv")
+    best, best_step = -np.inf, None
+    for step, mean, held_out in zip(metrics["step"], metrics["eval/mean_return"], metrics["eval/held_out_return"],
+                                    strict=True):
+        assert np.isnan(held_out) == (mean <= best)  # the held-out episodes are played exactly for a candidate
+        if not np.isnan(held_out):
+            score = (mean * config.eval_episodes + held_out * 2) / (config.eval_episodes + 2)
+            if score > best:
+                best, best_step = score, int(step)
+    alone_step = int(metrics["step"][int(np.argmax(metrics["eval/mean_return"]))])
+    assert alone_step != best_step  # this seed's run is one where the held-out episodes change the choice
+    assert checkpoint.load(run, "best.pt", needs=("step",))["step"] == best_step
+    _, agent = load_agent(run, "best.pt")  # the logged held-out return is `arise evaluate --seed <seed + 1>`'s
+    env = make_env("pendulum")
+    try:
+        held_out = evaluate(agent, env, 2, config.seed + config.eval_episodes).mean
+    finally:
+        env.close()
+    logged = metrics["eval/held_out_return"][list(metrics["step"]).index(best_step)]
+    assert held_out == pytest.approx(logged, rel=1e-5)

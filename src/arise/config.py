@@ -118,6 +118,10 @@ class RunConfig(BaseModel):
     action_range: float | None = Field(None, gt=0, description="The same for actions (2 for [-1, 1]).")
     eval_interval: int = Field(10, ge=0, description="Epochs between evaluations (0: only at the end).")
     eval_episodes: int = Field(10, ge=1, description="Deterministic episodes per evaluation.")
+    best_check_episodes: int = Field(0, ge=0, description="Held-out episodes (the seeds after the evaluation's) "
+                                     "that an evaluation beating best.pt plays too; best.pt is then the policy with "
+                                     "the highest mean over both, so that it is not chosen on the luck of one seed "
+                                     "set. 0: chosen on the evaluation alone.")
     checkpoint_interval: int = Field(10, ge=1, description="Epochs between checkpoints.")
     save_buffer: bool = Field(False, description="Store the replay memory with each latest checkpoint (in "
                               "checkpoints/memory.pt), so that --resume continues exactly (large: 2 x obs_dim x "

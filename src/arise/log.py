@@ -21,6 +21,7 @@ EPOCH_FIELDS = [
     "rollout/reward_per_action", "rollout/episodes", "rollout/fell", "rollout/nonfinite", "rollout/noise_scale",
     "train/critic_loss", "train/actor_loss", "train/q_mean", "train/actor_lr", "train/critic_lr",
     "eval/mean_return", "eval/std_return", "eval/mean_length", "eval/falls",
+    "eval/held_out_return", "eval/held_out_falls",
 ]
 # statistics an algorithm's update returns beyond EPOCH_FIELDS' losses (SAC's temperature and entropy)
 ALGORITHM_FIELDS = {"sac": ["train/alpha", "train/entropy"]}

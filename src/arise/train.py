@@ -51,7 +51,8 @@ CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's cri
 # What a resume may change that leaves what a run learns alone, so that sweeps and seed bands ignore it too: the
 # resume_* remedies act only in a memory-less resume, precision is arithmetic, and the tolerances change what is
 # learnt only where they stop it
-RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "checkpoint_interval",
+RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "best_check_episodes",
+                         "checkpoint_interval",
                          "threads", "save_buffer", "keep_policies", "description", "resume_refill", "resume_anchor",
                          "resume_anchor_tau", "resume_anchor_updates", "resume_conservatism", "precision",
                          "max_nonfinite", "critic_loss_limit"}
@@ -546,37 +547,50 @@ class Trainer:
                       "critic": getattr(self.agent, "critic_optimizer", None)}
         return {f"train/{k}_lr": o.lr for k, o in optimizers.items() if o is not None}
 
-    def _evaluate(self, epoch: int) -> dict[str, float]:
-        """This epoch's evaluation row; empty where the simulator spoiled an episode (training goes on)."""
+    def _play(self, episodes: int, seed: int) -> Evaluation:
         # a fresh simulator each time: PyBullet's carries state across resets, and the same policy on the
         # same seeds scored 1,467 and 1,588 at two evaluations of one run (and otherwise than `arise evaluate`)
-        eval_env = make_env(self.config.env)
+        env = make_env(self.config.env)
         try:
-            evaluation = evaluate(self.agent, eval_env, self.config.eval_episodes, self.config.seed,
-                                  EpisodeTracker(make_probe(eval_env)))
+            return evaluate(self.agent, env, episodes, seed, EpisodeTracker(make_probe(env)))
+        finally:
+            env.close()
+
+    def _evaluate(self, epoch: int) -> dict[str, float]:
+        """This epoch's evaluation row; empty where the simulator spoiled an episode (training goes on)."""
+        c = self.config
+        held_out = None
+        try:
+            evaluation = self._play(c.eval_episodes, c.seed)
+            if c.train and c.best_check_episodes and evaluation.mean > self.best_eval:
+                # as `arise evaluate --seed <seed + eval_episodes>` plays them: the seeds after the evaluation's
+                held_out = self._play(c.best_check_episodes, c.seed + c.eval_episodes)
         except SimulatorError as error:
-            if not self.config.train:  # evaluating is all this run does
+            if not c.train:  # evaluating is all this run does
                 raise
             tqdm.write(f"warning: {error}; the evaluation at step {self.step} is skipped")
             return {}
-        finally:
-            eval_env.close()
         self.result.evaluations.append((self.step, evaluation))
-        best = self.config.train and evaluation.mean > self.best_eval
+        score = evaluation.mean if held_out is None else Evaluation(evaluation.episodes + held_out.episodes).mean
+        best = c.train and score > self.best_eval
         if best:
-            self.best_eval = evaluation.mean
-        if best or (self.config.train and self.config.keep_policies):
+            self.best_eval = score
+        if best or (c.train and c.keep_policies):
             payload = self._payload(epoch + 1)  # once for both files
             if best:
                 self.save_checkpoint(checkpoint.BEST, epoch + 1, payload)
-            if self.config.keep_policies:
+            if c.keep_policies:
                 path = self.run_dir / checkpoint.CHECKPOINT_DIR / "policies" / f"step-{self.step}.pt"
                 checkpoint.save(policy_payload(payload), path)
+        if held_out is not None:
+            tqdm.write(f"step {self.step}: held-out {held_out.summary()}: "
+                       f"{'the new best.pt' if best else 'best.pt stays'} (mean of both {score:.1f})")
         tqdm.write(f"step {self.step}: eval {evaluation.summary()}")
         if self.tensorboard:
             self.tensorboard.histograms(network_tensors(self.agent), self.step)
         row = {"eval/mean_return": evaluation.mean, "eval/std_return": evaluation.std,
                "eval/mean_length": evaluation.mean_length, "eval/falls": evaluation.falls,
+               **({"eval/held_out_return": held_out.mean, "eval/held_out_falls": held_out.falls} if held_out else {}),
                **{f"eval/{k}": v for k, v in mean_by_key([e.metrics for e in evaluation.episodes]).items()}}
         if not self.config.train:
             self._log({"epoch": epoch, "step": self.step, **row})

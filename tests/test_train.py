@@ -187,3 +187,8 @@ def test_best_check_episodes_choose_best_pt_on_evaluation_and_held_out_episodes(
         env.close()
     logged = metrics["eval/held_out_return"][list(metrics["step"]).index(best_step)]
     assert held_out == pytest.approx(logged, rel=1e-5)
+    from arise.status import run_status
+
+    best_line = next(line for line in run_status(run).splitlines() if "best evaluation" in line)
+    assert best_line.startswith("  best evaluation (best.pt): ") and f"at {best_step} steps" in best_line
+    assert f"held out {logged:.1f}" in best_line

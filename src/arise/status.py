@@ -37,6 +37,9 @@ def evaluation_line(metrics: dict[str, list[float]], row: int) -> str:
         text += f", falls {cells['eval/falls']:.0f}"
     if not math.isnan(cells.get("eval/distance", math.nan)):
         text += f", distance {cells['eval/distance']:.2f} m"
+    held_out, falls = metrics.get("eval/held_out_return"), metrics.get("eval/held_out_falls")
+    if held_out and falls and not math.isnan(held_out[row]):  # played where it beat best.pt (best_check_episodes)
+        text += f"; held out {held_out[row]:.1f}, falls {falls[row]:.0f}"
     return f"{text} at {metrics['step'][row]:,.0f} steps"
 
 
@@ -51,12 +54,25 @@ def run_status(run_dir: Path) -> str:
     total = config["epochs"] * config["steps"]
     lines = [f"{config['algorithm']} on {config['env']} ({run_dir})"]
     metrics = read_csv(metrics_path) if metrics_path.is_file() else {}
-    lines += _progress_lines(metrics, metrics_path, total) if metrics else ["  no epoch logged yet"]
+    if metrics:
+        lines += _progress_lines(metrics, metrics_path, total, _best_step(run_dir))
+    else:
+        lines.append("  no epoch logged yet")
     return "\n".join([*lines, _checkpoint_line(run_dir)])
 
 
-def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: int) -> list[str]:
-    """Progress and speed, then the last and best evaluation, from metrics.csv."""
+def _best_step(run_dir: Path) -> int | None:
+    """The step best.pt was saved at, where it exists."""
+    best = run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.BEST
+    if not best.is_file():
+        return None
+    step = checkpoint.load(best, mmap=True, needs=("step",))["step"]
+    return step if is_whole_number(step) else None
+
+
+def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: int,
+                    best_step: int | None) -> list[str]:
+    """Progress and speed, then the last evaluation and best.pt's (the highest where best.pt is not logged)."""
     if not {"step", "time/elapsed_s", "time/sps"} <= metrics.keys():
         raise AriseError(f"'{metrics_path}' lacks the step and time/* columns: it is not an arise metrics file")
     step, elapsed = metrics["step"][-1], metrics["time/elapsed_s"][-1]
@@ -68,9 +84,12 @@ def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: 
     evaluations = metrics.get("eval/mean_return", [])
     last = _last(evaluations)
     if last is not None:
-        best_row = max((r for r, v in enumerate(evaluations) if not math.isnan(v)), key=lambda r: evaluations[r])
+        rows = [r for r, v in enumerate(evaluations) if not math.isnan(v)]
+        best_row = next((r for r in reversed(rows) if metrics["step"][r] == best_step),
+                        max(rows, key=lambda r: evaluations[r]))
         lines.append(f"  last evaluation: {evaluation_line(metrics, last[0])}")
-        lines.append(f"  best evaluation: {evaluation_line(metrics, best_row)}")
+        where = " (best.pt)" if metrics["step"][best_row] == best_step else ""
+        lines.append(f"  best evaluation{where}: {evaluation_line(metrics, best_row)}")
     return lines
 
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from arise.cli import EXIT_USER_ERROR, main
+from arise.config import RunConfig
 
 TINY = ["--set", "epochs=2", "--set", "steps=50", "--set", "warm_up=20", "--set", "batch_size=16",
         "--set", "actor_layers=[16,16]", "--set", "critic_layers=[16,16]", "--set", "eval_episodes=1",
@@ -186,6 +187,9 @@ def test_help_and_envs(capsys) -> None:
     assert code == 0 and "HumanoidBulletEnv-v0" in out and "Humanoid-v5" in out
     code, out, _ = run_cli(["train", "--help-config"], capsys)
     assert code == 0 and "noise_threshold" in out and "Epoch from which no noise" in out
+    defaults = RunConfig().model_dump()  # every key with the default a config that leaves it out gets
+    for key, value in defaults.items():
+        assert f"  {key} (" in out and f", default {value!r}): " in out.split(f"  {key} (", 1)[1].split("\n")[0], key
     for command in ("train", "evaluate", "random"):
         with pytest.raises(SystemExit) as exit_info:
             main([command, "--help"])

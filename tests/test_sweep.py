@@ -7,6 +7,7 @@ import pytest
 
 from arise.aggregate import bootstrap_ci, iqm, load_groups, table
 from arise.cli import EXIT_USER_ERROR, main
+from arise.config import RunConfig
 from arise.errors import AriseError, CheckpointError, ConfigError
 from arise.log import read_csv
 from arise.sweep import load_study, run_sweep, write_summary
@@ -204,11 +205,13 @@ def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys
     (edited / "config.json").write_text(json.dumps({**json.loads((edited / "config.json").read_text()), "seed": [1]}))
     assert main(["plot", seeds[0], str(edited), "--seeds-of", "x"]) == EXIT_USER_ERROR
     assert "gives seed [1], not a whole number" in capsys.readouterr().err
-    # a run started before a key existed has that key's default: it pools with runs that name it
-    older = json.loads((tmp_path / "s1" / "config.json").read_text())
-    assert older.pop("n_step") == 1
-    (tmp_path / "s1" / "config.json").write_text(json.dumps(older))
-    assert load_groups([tmp_path / "s0", tmp_path / "s1"], seeds_of="x")["x"].returns.shape == (2, 2)
+    # a run started before a key existed has that key's default: it pools with runs that name it (any key,
+    # reward_weights' dict default included)
+    whole = json.loads((tmp_path / "s1" / "config.json").read_text())
+    defaults = json.loads(RunConfig().model_dump_json())
+    for key in sorted(key for key in whole if key != "seed" and whole[key] == defaults[key]):
+        (tmp_path / "s1" / "config.json").write_text(json.dumps({k: v for k, v in whole.items() if k != key}))
+        assert load_groups([tmp_path / "s0", tmp_path / "s1"], seeds_of="x")["x"].returns.shape == (2, 2), key
 
 
 def test_plot_refuses_what_it_would_pool_or_overwrite_unasked(tmp_path, capsys, monkeypatch) -> None:

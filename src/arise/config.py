@@ -61,7 +61,7 @@ class RunConfig(BaseModel):
     reward_multiply: float = Field(1.0, gt=0, description="Rewards are multiplied by this before "
                                    "they are stored (logged rewards stay raw).")
     reward_weights: dict[str, float] = Field(
-        default_factory=dict, description="Training-only weights of the body's reward components (the names its "
+        {}, description="Training-only weights of the body's reward components (the names its "
         "episodes.csv logs as reward_NAME, e.g. {\"progress\": 2} on humanoid): the stored reward becomes the env's "
         "plus (weight - 1) x that component; unnamed components keep weight 1. Evaluations and logged returns "
         "stay the env's own.")

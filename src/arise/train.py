@@ -582,10 +582,10 @@ class Trainer:
             if c.keep_policies:
                 path = self.run_dir / checkpoint.CHECKPOINT_DIR / "policies" / f"step-{self.step}.pt"
                 checkpoint.save(policy_payload(payload), path)
+        tqdm.write(f"step {self.step}: eval {evaluation.summary()}")
         if held_out is not None:
             tqdm.write(f"step {self.step}: held-out {held_out.summary()}: "
                        f"{'the new best.pt' if best else 'best.pt stays'} (mean of both {score:.1f})")
-        tqdm.write(f"step {self.step}: eval {evaluation.summary()}")
         if self.tensorboard:
             self.tensorboard.histograms(network_tensors(self.agent), self.step)
         row = {"eval/mean_return": evaluation.mean, "eval/std_return": evaluation.std,

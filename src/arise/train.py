@@ -52,10 +52,9 @@ CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's cri
 # resume_* remedies act only in a memory-less resume, precision is arithmetic, and the tolerances change what is
 # learnt only where they stop it
 RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "best_check_episodes",
-                         "checkpoint_interval",
-                         "threads", "save_buffer", "keep_policies", "description", "resume_refill", "resume_anchor",
-                         "resume_anchor_tau", "resume_anchor_updates", "resume_conservatism", "precision",
-                         "max_nonfinite", "critic_loss_limit"}
+                         "checkpoint_interval", "threads", "save_buffer", "keep_policies", "description",
+                         "resume_refill", "resume_anchor", "resume_anchor_tau", "resume_anchor_updates",
+                         "resume_conservatism", "precision", "max_nonfinite", "critic_loss_limit"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
 RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights", "actor_learning_rate", "critic_learning_rate",

@@ -271,6 +271,12 @@ def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, ca
     capsys.readouterr()
     assert main(["status", str(run)]) == 0
     assert f"progress: {300:,} of" in capsys.readouterr().out
+    best = run / "checkpoints" / "best.pt"
+    whole_best = best.read_bytes()
+    best.write_bytes(whole_best[: len(whole_best) // 2])  # it only labels a line: the status stands without it
+    assert main(["status", str(run)]) == 0
+    assert "  best evaluation: " in capsys.readouterr().out
+    best.write_bytes(whole_best)
     lines = intact.splitlines()
     metrics.write_text("\n".join([lines[0], "abc" + lines[1][1:], *lines[2:]]) + "\n")
     for command in (["status", str(run)], ["plot", str(run), "--out", str(tmp_path / "p.png")]):

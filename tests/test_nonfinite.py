@@ -79,6 +79,23 @@ if FAST_RESET_ID not in gym.registry:
     gym.register(FAST_RESET_ID, entry_point=lambda render_mode=None: InfOnFastReset(
         gym.make("Pendulum-v1", render_mode=render_mode)))
 
+class InfOnHeldOutSeeds(gym.Wrapper):
+    """A real Pendulum whose resets with the seeds after the first evaluation seed (10000 + 1 on, the held-out
+    episodes of best_check_episodes for seed 0 and one evaluation episode) report inf in the observation."""
+
+    def reset(self, *, seed=None, **kwargs):
+        obs, info = self.env.reset(seed=seed, **kwargs)
+        if seed is not None and seed > 10_000:
+            obs = obs.copy()
+            obs[0] = np.inf
+        return obs, info
+
+
+HELD_OUT_FAULT_ID = "arise-test/InfOnHeldOutSeedsPendulum-v0"
+if HELD_OUT_FAULT_ID not in gym.registry:
+    gym.register(HELD_OUT_FAULT_ID, entry_point=lambda render_mode=None: InfOnHeldOutSeeds(
+        gym.make("Pendulum-v1", render_mode=render_mode)))
+
 TINY = {"env": FAULTY_ID, "epochs": 3, "steps": 100, "warm_up": 50, "batch_size": 16, "actor_layers": [8, 8],
         "critic_layers": [8, 8], "eval_episodes": 1, "plot": "none"}
 
@@ -225,6 +242,18 @@ def test_an_evaluation_episode_that_is_not_finite_stops_with_the_simulator_named
             evaluate(agent, env, 1, seed=0)
     finally:
         env.close()
+
+
+def test_a_fault_in_the_held_out_episodes_leaves_the_evaluation_to_choose_best_pt(tmp_path, capsys) -> None:
+    config = validate({**TINY, "env": HELD_OUT_FAULT_ID, "seed": 0, "eval_interval": 1, "best_check_episodes": 2})
+    result = Trainer(config, tmp_path / "run").run()
+    metrics = read_csv(tmp_path / "run" / "metrics.csv")
+    returns = metrics["eval/mean_return"]
+    assert len(result.evaluations) == 3 and not np.isnan(returns).any()  # every evaluation kept and logged
+    assert np.isnan(metrics["eval/held_out_return"]).all()
+    assert capsys.readouterr().out.count("the held-out episodes at step") >= 1
+    best_step = int(metrics["step"][int(np.argmax(returns))])
+    assert checkpoint.load(tmp_path / "run", "best.pt", needs=("step",))["step"] == best_step
 
 
 def test_a_stop_at_an_epoch_end_reset_keeps_that_epoch_row_and_resumes_with_the_next(tmp_path) -> None:

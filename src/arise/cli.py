@@ -133,7 +133,7 @@ def _export(args: argparse.Namespace) -> None:
     policy = export(args.run, out, checkpoint_file(args, "best"))
     trained = policy["trained"]
     best = trained["best_eval"]
-    evaluated = (f"best evaluation so far {best:.1f}" if isinstance(best, int | float) and math.isfinite(best)
+    evaluated = (f"best.pt's score so far {best:.1f}" if isinstance(best, int | float) and math.isfinite(best)
                  else "not evaluated yet")
     steps = f"{trained['env_steps']:,}" if isinstance(trained["env_steps"], int) else "?"
     print(f"policy {out} ({out.stat().st_size / 1e3:.0f} kB): {policy['config']['algorithm']} on "

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from arise import checkpoint
 from arise.config import is_whole_number
-from arise.errors import AriseError
+from arise.errors import AriseError, CheckpointError
 from arise.log import read_csv, read_run_config
 
 RECENT_EPOCHS = 10  # steps/s is the mean over these last epochs
@@ -62,11 +62,15 @@ def run_status(run_dir: Path) -> str:
 
 
 def _best_step(run_dir: Path) -> int | None:
-    """The step best.pt was saved at, where it exists."""
+    """The step best.pt was saved at, where it exists and is readable (it only labels a line: a damaged one
+    leaves the highest evaluation there)."""
     best = run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.BEST
     if not best.is_file():
         return None
-    step = checkpoint.load(best, mmap=True, needs=("step",))["step"]
+    try:
+        step = checkpoint.load(best, mmap=True, needs=("step",))["step"]
+    except CheckpointError:
+        return None
     return step if is_whole_number(step) else None
 
 

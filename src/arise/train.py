@@ -558,20 +558,25 @@ class Trainer:
     def _evaluate(self, epoch: int) -> dict[str, float]:
         """This epoch's evaluation row; empty where the simulator spoiled an episode (training goes on)."""
         c = self.config
-        held_out = None
         try:
             evaluation = self._play(c.eval_episodes, c.seed)
-            if c.train and c.best_check_episodes and evaluation.mean > self.best_eval:
-                # as `arise evaluate --seed <seed + eval_episodes>` plays them: the seeds after the evaluation's
-                held_out = self._play(c.best_check_episodes, c.seed + c.eval_episodes)
         except SimulatorError as error:
             if not c.train:  # evaluating is all this run does
                 raise
             tqdm.write(f"warning: {error}; the evaluation at step {self.step} is skipped")
             return {}
         self.result.evaluations.append((self.step, evaluation))
-        score = evaluation.mean if held_out is None else Evaluation(evaluation.episodes + held_out.episodes).mean
-        best = c.train and score > self.best_eval
+        best = c.train and evaluation.mean > self.best_eval
+        held_out, score = None, evaluation.mean
+        if best and c.best_check_episodes:
+            try:  # as `arise evaluate --seed <seed + eval_episodes>` plays them: the seeds after the evaluation's
+                held_out = self._play(c.best_check_episodes, c.seed + c.eval_episodes)
+            except SimulatorError as error:  # the evaluation stands, and decides alone
+                tqdm.write(f"warning: {error}; the held-out episodes at step {self.step} are skipped: this "
+                           "evaluation alone decides best.pt")
+            else:
+                score = Evaluation(evaluation.episodes + held_out.episodes).mean
+                best = score > self.best_eval
         if best:
             self.best_eval = score
         if best or (c.train and c.keep_policies):

@@ -62,39 +62,31 @@ for period, env_id in RESET_IDS.items():
         gym.register(env_id, entry_point=lambda period=period, render_mode=None: InfOnReset(
             gym.make("Pendulum-v1", render_mode=render_mode), period))
 
-class InfOnFastReset(gym.Wrapper):
-    """A real Pendulum whose reset reports inf whenever it starts spinning fast: a fault the simulator
-    repeats whenever the same reset is replayed, as a deterministic one would."""
+class InfOnResetWhen(gym.Wrapper):
+    """A real Pendulum whose reset reports inf in the observation wherever `bad(seed, obs)` holds: a fault the
+    simulator repeats whenever the same reset is replayed, as a deterministic one would."""
 
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        if obs[2] > 0.5:
-            obs = obs.copy()
-            obs[0] = np.inf
-        return obs, info
-
-
-FAST_RESET_ID = "arise-test/InfOnFastResetPendulum-v0"
-if FAST_RESET_ID not in gym.registry:
-    gym.register(FAST_RESET_ID, entry_point=lambda render_mode=None: InfOnFastReset(
-        gym.make("Pendulum-v1", render_mode=render_mode)))
-
-class InfOnHeldOutSeeds(gym.Wrapper):
-    """A real Pendulum whose resets with the seeds after the first evaluation seed (10000 + 1 on, the held-out
-    episodes of best_check_episodes for seed 0 and one evaluation episode) report inf in the observation."""
+    def __init__(self, env: gym.Env, bad) -> None:
+        super().__init__(env)
+        self.bad = bad
 
     def reset(self, *, seed=None, **kwargs):
         obs, info = self.env.reset(seed=seed, **kwargs)
-        if seed is not None and seed > 10_000:
+        if self.bad(seed, obs):
             obs = obs.copy()
             obs[0] = np.inf
         return obs, info
 
 
+FAST_RESET_ID = "arise-test/InfOnFastResetPendulum-v0"  # whenever it starts spinning fast
+# resets with the seeds after the first evaluation seed: for seed 0 and one evaluation episode, the held-out
+# episodes of best_check_episodes
 HELD_OUT_FAULT_ID = "arise-test/InfOnHeldOutSeedsPendulum-v0"
-if HELD_OUT_FAULT_ID not in gym.registry:
-    gym.register(HELD_OUT_FAULT_ID, entry_point=lambda render_mode=None: InfOnHeldOutSeeds(
-        gym.make("Pendulum-v1", render_mode=render_mode)))
+for env_id, bad in ((FAST_RESET_ID, lambda seed, obs: obs[2] > 0.5),
+                    (HELD_OUT_FAULT_ID, lambda seed, obs: seed is not None and seed > 10_000)):
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=lambda bad=bad, render_mode=None: InfOnResetWhen(
+            gym.make("Pendulum-v1", render_mode=render_mode), bad))
 
 TINY = {"env": FAULTY_ID, "epochs": 3, "steps": 100, "warm_up": 50, "batch_size": 16, "actor_layers": [8, 8],
         "critic_layers": [8, 8], "eval_episodes": 1, "plot": "none"}

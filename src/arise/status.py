@@ -89,11 +89,10 @@ def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: 
     last = _last(evaluations)
     if last is not None:
         rows = [r for r, v in enumerate(evaluations) if not math.isnan(v)]
-        best_row = next((r for r in reversed(rows) if metrics["step"][r] == best_step),
-                        max(rows, key=lambda r: evaluations[r]))
+        at_best_pt = [r for r in rows if metrics["step"][r] == best_step]
+        best_row = at_best_pt[-1] if at_best_pt else max(rows, key=lambda r: evaluations[r])
         lines.append(f"  last evaluation: {evaluation_line(metrics, last[0])}")
-        where = " (best.pt)" if metrics["step"][best_row] == best_step else ""
-        lines.append(f"  best evaluation{where}: {evaluation_line(metrics, best_row)}")
+        lines.append(f"  best evaluation{' (best.pt)' if at_best_pt else ''}: {evaluation_line(metrics, best_row)}")
     return lines
 
 

@@ -11,6 +11,7 @@ from arise import checkpoint
 from arise.cli import EXIT_USER_ERROR, main
 from arise.config import validate
 from arise.errors import CheckpointError, DivergedError, SimulatorError
+from arise.evaluate import EVAL_SEED_OFFSET
 from arise.log import read_csv
 from arise.train import Trainer, resume
 
@@ -79,11 +80,11 @@ class InfOnResetWhen(gym.Wrapper):
 
 
 FAST_RESET_ID = "arise-test/InfOnFastResetPendulum-v0"  # whenever it starts spinning fast
-# resets with the seeds after the first evaluation seed: for seed 0 and one evaluation episode, the held-out
-# episodes of best_check_episodes
+# resets with the seeds after the first evaluation seed (EVAL_SEED_OFFSET): for seed 0 and one evaluation
+# episode, the held-out episodes of best_check_episodes
 HELD_OUT_FAULT_ID = "arise-test/InfOnHeldOutSeedsPendulum-v0"
 for env_id, bad in ((FAST_RESET_ID, lambda seed, obs: obs[2] > 0.5),
-                    (HELD_OUT_FAULT_ID, lambda seed, obs: seed is not None and seed > 10_000)):
+                    (HELD_OUT_FAULT_ID, lambda seed, obs: seed is not None and seed > EVAL_SEED_OFFSET)):
     if env_id not in gym.registry:
         gym.register(env_id, entry_point=lambda bad=bad, render_mode=None: InfOnResetWhen(
             gym.make("Pendulum-v1", render_mode=render_mode), bad))

@@ -96,6 +96,12 @@ def test_bad_searches_fail_before_any_trial(tmp_path, capsys) -> None:
         == EXIT_USER_ERROR
     assert "cannot open the study storage" in capsys.readouterr().err
     assert not (tmp_path / "o" / "trial-0").exists()
+    damaged = tmp_path / "damaged"  # the default storage file, its header torn: the hint is about the file
+    damaged.mkdir()
+    (damaged / "study.db").write_bytes(b"SQLite format 3\0" + bytes(100))
+    assert main(["tune", write_search(tmp_path), "--out", str(damaged)]) == EXIT_USER_ERROR
+    assert "the file is damaged or not an Optuna database; move it aside" in capsys.readouterr().err
+    assert (damaged / "study.db").read_bytes().startswith(b"SQLite format 3")  # left as it was
 
 
 def test_a_study_that_does_not_fit_its_space_or_directory_is_refused_before_any_trial(tmp_path, capsys) -> None:

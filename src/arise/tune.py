@@ -203,6 +203,11 @@ def open_study(search: Search, storage: str) -> Any:
                                    direction="maximize", load_if_exists=True)
     except Exception as error:  # a bad URL, a missing database driver, an unreachable server: all one line
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        database = Path(storage.removeprefix("sqlite:///")) if storage.startswith("sqlite:///") else None
+        if database is not None and database.is_file():  # the URL is fine: the file is what fails
+            raise AriseError(f"cannot open the study storage {storage!r} ({reason}): the file is damaged or not an "
+                             "Optuna database; move it aside and give another --out, or give another --storage"
+                             ) from None
         raise AriseError(f"cannot open the study storage {storage!r} ({reason}); give a database URL such as "
                          "sqlite:///runs/tune/study.db or postgresql://user@host/db (with its driver installed)"
                          ) from None

@@ -197,14 +197,16 @@ def test_help_and_envs(capsys) -> None:
     assert Path(capsys.readouterr().out).name  # printed something
 
 
-def test_render_writes_gif_and_mp4_from_a_fresh_env(tmp_path, capsys) -> None:
-    assert run_cli(["train", "--runs-dir", str(tmp_path), "--name", "r", *TINY], capsys)[0] == 0
+def test_render_writes_gif_and_mp4_from_a_fresh_env(tmp_path, capfd, monkeypatch) -> None:  # capfd: SDL writes from C
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)  # a headless machine's: no display session
+    assert run_cli(["train", "--runs-dir", str(tmp_path), "--name", "r", *TINY], capfd)[0] == 0
     for suffix in (".gif", ".mp4"):
         out = tmp_path / f"walk{suffix}"
-        code, printed, _ = run_cli(["render", str(tmp_path / "r"), "--out", str(out), "--max-steps", "30"], capsys)
+        code, printed, err = run_cli(["render", str(tmp_path / "r"), "--out", str(out), "--max-steps", "30"], capfd)
         assert code == 0 and "return" in printed and "over 30 steps" in printed
+        assert "XDG_RUNTIME_DIR" not in err  # pygame's drawing needs no display
         assert out.stat().st_size > 1000
-    fails_cleanly(["render", str(tmp_path / "r"), "--out", str(tmp_path / "walk.avi")], capsys, "use a .gif or .mp4")
+    fails_cleanly(["render", str(tmp_path / "r"), "--out", str(tmp_path / "walk.avi")], capfd, "use a .gif or .mp4")
 
 
 def test_explore_writes_observation_distribution(tmp_path, capsys) -> None:

@@ -8,6 +8,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # MuJoCo renders off-screen through Mesa's EGL
+# Box2D and classic-control bodies draw with pygame, whose pygame.init() opens SDL's video driver and, with no
+# display, prints "error: XDG_RUNTIME_DIR is invalid". They draw to an off-screen surface: no display is needed.
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 import numpy as np
 

@@ -192,3 +192,25 @@ def test_best_check_episodes_choose_best_pt_on_evaluation_and_held_out_episodes(
     best_line = next(line for line in run_status(run).splitlines() if "best evaluation" in line)
     assert best_line.startswith("  best evaluation (best.pt): ") and f"at {best_step} steps" in best_line
     assert f"held out {logged:.1f}" in best_line
+
+
+def test_a_resume_that_turns_best_check_on_scores_best_pt_on_the_held_out_episodes_too(tmp_path, capsys) -> None:
+    from arise import checkpoint
+    from arise.envs import make_env
+    from arise.evaluate import evaluate, load_agent
+    from arise.train import resume
+
+    run = train(validate({**TINY, "seed": 6}), tmp_path, "run").run_dir  # best.pt on its evaluation alone
+    _, agent = load_agent(run, "best.pt")
+    env = make_env("pendulum")
+    try:  # the evaluation's seed and the two after it (Pendulum keeps nothing across resets: one env will do)
+        both = evaluate(agent, env, TINY["eval_episodes"] + 2, 6).mean
+    finally:
+        env.close()
+    capsys.readouterr()
+    resume(run, ["epochs=4", "best_check_episodes=2"])
+    assert f"held-out episodes, as candidates now are: {both:.1f}" in capsys.readouterr().out
+    progress = checkpoint.load(run, "latest.pt", needs=("progress",))["progress"]
+    assert progress["best_scored_on"] == [TINY["eval_episodes"], 2]
+    resume(run, ["epochs=5"])  # scored on these episodes already: not again
+    assert "scored again" not in capsys.readouterr().out

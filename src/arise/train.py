@@ -28,7 +28,7 @@ from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_number, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
 from arise.errors import CheckpointError, ConfigError, DivergedError, SimulatorError
-from arise.evaluate import Evaluation, evaluate
+from arise.evaluate import Evaluation, evaluate, load_agent
 from arise.log import (
     ALGORITHM_FIELDS,
     EPISODE_FIELDS,
@@ -182,6 +182,7 @@ class Trainer:
         self.step = 0
         self.episodes = 0
         self.best_eval = float("-inf")
+        self.best_scored_on = self._scoring()  # the episodes best_eval is a mean over: (evaluation, held-out)
         self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
         self.critic_losses: deque[float] = deque(maxlen=CRITIC_LOSS_WINDOW)  # critic_loss_limit's window
         self.tracker = EpisodeTracker(make_probe(self.env))
@@ -259,7 +260,8 @@ class Trainer:
         return {
             "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "agent": agent_state, "epoch": epoch, "step": self.step, "episodes": self.episodes,
-            "progress": {"best_eval": self.best_eval, "recent_returns": list(self.recent_returns),
+            "progress": {"best_eval": self.best_eval, "best_scored_on": list(self.best_scored_on),
+                         "recent_returns": list(self.recent_returns),
                          "elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
                          "nonfinite": self.guard.count, "nonfinite_logged": self.nonfinite_logged,
                          "critic_losses": list(self.critic_losses)},
@@ -288,6 +290,9 @@ class Trainer:
                 self.memory, memory = self._new_memory(), None  # none of a half-loaded one
         if memory is not None:  # the same critics on the same memory: their recent losses still hold
             self.critic_losses.extend(progress.get("critic_losses", []))
+        saved = payload["config"]  # checkpoints before the record: as the settings in force when it was written
+        self._rescore_best(tuple(progress.get("best_scored_on") or (saved.get("eval_episodes"),
+                                                                   saved.get("best_check_episodes", 0))))
         c = self.config
         if c.resume_anchor == 0 and hasattr(self.agent, "stop_anchor"):  # a saved pull turned off on this resume
             self.agent.stop_anchor()
@@ -300,6 +305,29 @@ class Trainer:
                 self.agent.start_anchor(updates)
                 print(f"the policy is held near a trailing copy of itself for {updates} updates (resume_anchor)")
         return int(payload["epoch"])
+
+    def _scoring(self) -> tuple[int, int]:
+        return self.config.eval_episodes, self.config.best_check_episodes
+
+    def _rescore_best(self, scored_on: tuple[int, int]) -> None:
+        """Where this resume scores candidates on other episodes than best.pt's score was (best_check_episodes
+        or eval_episodes changed), best.pt plays them now, so the next candidates are measured against it on
+        the same footing."""
+        path = self.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.BEST
+        if scored_on == self._scoring() or not path.is_file():
+            return
+        try:
+            _, best = load_agent(path)
+            evaluation = self._play(self.config.eval_episodes, self.config.seed, best)
+            held_out = self._play(self.config.best_check_episodes, self.config.seed + self.config.eval_episodes, best)
+        except (CheckpointError, SimulatorError) as error:
+            print(f"warning: best.pt cannot be scored again ({error}); the next candidates are measured against "
+                  f"its recorded {self.best_eval:.1f}")
+            return
+        score = Evaluation(evaluation.episodes + held_out.episodes).mean
+        print(f"best.pt scored again on {len(evaluation.episodes)} evaluation and {len(held_out.episodes)} held-out "
+              f"episodes, as candidates now are: {score:.1f} (recorded {self.best_eval:.1f})")
+        self.best_eval, self.best_scored_on = score, self._scoring()
 
     def _restore_counters(self, payload: dict[str, Any]) -> dict[str, Any]:
         """Counters, progress and random generators from a checkpoint; returns its progress. Raises
@@ -546,12 +574,13 @@ class Trainer:
                       "critic": getattr(self.agent, "critic_optimizer", None)}
         return {f"train/{k}_lr": o.lr for k, o in optimizers.items() if o is not None}
 
-    def _play(self, episodes: int, seed: int) -> Evaluation:
+    def _play(self, episodes: int, seed: int, agent: Algorithm | None = None) -> Evaluation:
+        """`episodes` deterministic episodes of `agent` (this run's by default) from `seed` on."""
         # a fresh simulator each time: PyBullet's carries state across resets, and the same policy on the
         # same seeds scored 1,467 and 1,588 at two evaluations of one run (and otherwise than `arise evaluate`)
         env = make_env(self.config.env)
         try:
-            return evaluate(self.agent, env, episodes, seed, EpisodeTracker(make_probe(env)))
+            return evaluate(agent or self.agent, env, episodes, seed, EpisodeTracker(make_probe(env)))
         finally:
             env.close()
 
@@ -579,6 +608,7 @@ class Trainer:
                 best = score > self.best_eval
         if best:
             self.best_eval = score
+            self.best_scored_on = (c.eval_episodes, len(held_out.episodes) if held_out else 0)
         if best or (c.train and c.keep_policies):
             payload = self._payload(epoch + 1)  # once for both files
             if best:

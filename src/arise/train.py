@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from arise import checkpoint, runlock, runtime
 from arise.algos import Algorithm, make_algorithm
+from arise.best import BestChoice, Verdict
 from arise.bodies import BodyProbe, EpisodeTracker, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_number, validate
@@ -181,8 +182,7 @@ class Trainer:
         self.result = TrainResult(run_dir)
         self.step = 0
         self.episodes = 0
-        self.best_eval = float("-inf")
-        self.best_scored_on = self._scoring()  # the episodes best_eval is a mean over: (evaluation, held-out)
+        self.best = BestChoice(config.eval_episodes, config.best_check_episodes, config.seed)
         self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
         self.critic_losses: deque[float] = deque(maxlen=CRITIC_LOSS_WINDOW)  # critic_loss_limit's window
         self.tracker = EpisodeTracker(make_probe(self.env))
@@ -260,7 +260,7 @@ class Trainer:
         return {
             "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "agent": agent_state, "epoch": epoch, "step": self.step, "episodes": self.episodes,
-            "progress": {"best_eval": self.best_eval, "best_scored_on": list(self.best_scored_on),
+            "progress": {"best_eval": self.best.score, "best_scored_on": list(self.best.scored_on),
                          "recent_returns": list(self.recent_returns),
                          "elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
                          "nonfinite": self.guard.count, "nonfinite_logged": self.nonfinite_logged,
@@ -290,9 +290,7 @@ class Trainer:
                 self.memory, memory = self._new_memory(), None  # none of a half-loaded one
         if memory is not None:  # the same critics on the same memory: their recent losses still hold
             self.critic_losses.extend(progress.get("critic_losses", []))
-        saved = payload["config"]  # checkpoints before the record: as the settings in force when it was written
-        self._rescore_best(tuple(progress.get("best_scored_on") or (saved.get("eval_episodes"),
-                                                                   saved.get("best_check_episodes", 0))))
+        self._rescore_best()
         c = self.config
         if c.resume_anchor == 0 and hasattr(self.agent, "stop_anchor"):  # a saved pull turned off on this resume
             self.agent.stop_anchor()
@@ -306,28 +304,18 @@ class Trainer:
                 print(f"the policy is held near a trailing copy of itself for {updates} updates (resume_anchor)")
         return int(payload["epoch"])
 
-    def _scoring(self) -> tuple[int, int]:
-        return self.config.eval_episodes, self.config.best_check_episodes
-
-    def _rescore_best(self, scored_on: tuple[int, int]) -> None:
-        """Where this resume scores candidates on other episodes than best.pt's score was (best_check_episodes
-        or eval_episodes changed), best.pt plays them now, so the next candidates are measured against it on
-        the same footing."""
+    def _rescore_best(self) -> None:
+        """Where this resume scores candidates on other episodes than best.pt's score is over, best.pt
+        plays them now, so the next candidates meet it on the same footing."""
         path = self.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.BEST
-        if scored_on == self._scoring() or not path.is_file():
+        if not self.best.stale or not path.is_file():
             return
         try:
-            _, best = load_agent(path)
-            evaluation = self._play(self.config.eval_episodes, self.config.seed, best)
-            held_out = self._play(self.config.best_check_episodes, self.config.seed + self.config.eval_episodes, best)
+            _, agent = load_agent(path)
+            print(self.best.rescore(lambda episodes, seed: self._play(episodes, seed, agent)))
         except (CheckpointError, SimulatorError) as error:
             print(f"warning: best.pt cannot be scored again ({error}); the next candidates are measured against "
-                  f"its recorded {self.best_eval:.1f}")
-            return
-        score = Evaluation(evaluation.episodes + held_out.episodes).mean
-        print(f"best.pt scored again on {len(evaluation.episodes)} evaluation and {len(held_out.episodes)} held-out "
-              f"episodes, as candidates now are: {score:.1f} (recorded {self.best_eval:.1f})")
-        self.best_eval, self.best_scored_on = score, self._scoring()
+                  f"its recorded {self.best.score:.1f}")
 
     def _restore_counters(self, payload: dict[str, Any]) -> dict[str, Any]:
         """Counters, progress and random generators from a checkpoint; returns its progress. Raises
@@ -336,7 +324,10 @@ class Trainer:
         best_eval = progress["best_eval"]
         if not isinstance(best_eval, int | float) or math.isnan(best_eval):
             raise ValueError(f"best_eval {best_eval!r} is not a return")
-        self.step, self.episodes, self.best_eval = payload["step"], payload["episodes"], float(best_eval)
+        self.step, self.episodes, self.best.score = payload["step"], payload["episodes"], float(best_eval)
+        saved = payload["config"]  # checkpoints before the record: as the settings in force when it was written
+        scored_on = progress.get("best_scored_on") or (saved["eval_episodes"], saved.get("best_check_episodes", 0))
+        self.best.scored_on = (int(scored_on[0]), int(scored_on[1]))
         self.recent_returns.extend(float(value) for value in progress["recent_returns"])
         self.elapsed_before = float(progress["elapsed_s"])
         # max_nonfinite holds for the whole run (checkpoints before these counts were saved: from zero)
@@ -595,20 +586,11 @@ class Trainer:
             tqdm.write(f"warning: {error}; the evaluation at step {self.step} is skipped")
             return {}
         self.result.evaluations.append((self.step, evaluation))
-        best = c.train and evaluation.mean > self.best_eval
-        held_out, score = None, evaluation.mean
-        if best and c.best_check_episodes:
-            try:  # as `arise evaluate --seed <seed + eval_episodes>` plays them: the seeds after the evaluation's
-                held_out = self._play(c.best_check_episodes, c.seed + c.eval_episodes)
-            except SimulatorError as error:  # the evaluation stands, and decides alone
-                tqdm.write(f"warning: {error}; the held-out episodes at step {self.step} are skipped: this "
-                           "evaluation alone decides best.pt")
-            else:
-                score = Evaluation(evaluation.episodes + held_out.episodes).mean
-                best = score > self.best_eval
-        if best:
-            self.best_eval = score
-            self.best_scored_on = (c.eval_episodes, len(held_out.episodes) if held_out else 0)
+        verdict = self.best.judge(evaluation, self._play) if c.train else Verdict(False, None, evaluation.mean)
+        if verdict.fault:
+            tqdm.write(f"warning: {verdict.fault}; the held-out episodes at step {self.step} are skipped: this "
+                       "evaluation alone decides best.pt")
+        best, held_out = verdict.best, verdict.held_out
         if best or (c.train and c.keep_policies):
             payload = self._payload(epoch + 1)  # once for both files
             if best:
@@ -619,7 +601,7 @@ class Trainer:
         tqdm.write(f"step {self.step}: eval {evaluation.summary()}")
         if held_out is not None:
             tqdm.write(f"step {self.step}: held-out {held_out.summary()}: "
-                       f"{'the new best.pt' if best else 'best.pt stays'} (mean of both {score:.1f})")
+                       f"{'the new best.pt' if best else 'best.pt stays'} (mean of both {verdict.score:.1f})")
         if self.tensorboard:
             self.tensorboard.histograms(network_tensors(self.agent), self.step)
         row = {"eval/mean_return": evaluation.mean, "eval/std_return": evaluation.std,

@@ -1,0 +1,71 @@
+"""Which evaluated policy best.pt holds: the one with the highest mean return over the evaluation's episodes
+and, with `best_check_episodes: N`, N held-out ones, played only for a candidate (an evaluation that beats
+best.pt's score): on the PyBullet humanoid a best.pt with no falls on its 10 evaluation seeds fell in 4 of 30
+others, so one lucky seed set should not pick it."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from arise.errors import SimulatorError
+from arise.evaluate import Evaluation
+
+# Plays (episodes, first seed) of one policy deterministically, as `arise evaluate --episodes --seed` does
+Play = Callable[[int, int], Evaluation]
+
+
+@dataclass
+class Verdict:
+    """What an evaluation decided about best.pt."""
+
+    best: bool  # the evaluated policy becomes best.pt
+    held_out: Evaluation | None  # the held-out episodes played for it (None: not a candidate, or they faulted)
+    score: float  # its mean over the evaluation and the held-out episodes
+    fault: str | None = None  # why the held-out episodes were not played to the end
+
+
+class BestChoice:
+    """best.pt's score, and the episodes it is a mean over, across an evaluation's verdicts and resumes."""
+
+    def __init__(self, eval_episodes: int, check_episodes: int, seed: int) -> None:
+        self.eval_episodes, self.check_episodes, self.seed = eval_episodes, check_episodes, seed
+        self.score = float("-inf")
+        self.scored_on = self.scoring  # (evaluation episodes, held-out episodes)
+
+    @property
+    def scoring(self) -> tuple[int, int]:
+        """The episodes a candidate is scored on under the current settings."""
+        return self.eval_episodes, self.check_episodes
+
+    def judge(self, evaluation: Evaluation, play: Play) -> Verdict:
+        """Whether the policy that played `evaluation` (and plays `play`'s episodes) becomes best.pt."""
+        if not evaluation.mean > self.score:
+            return Verdict(False, None, evaluation.mean)
+        held_out, fault = None, None
+        if self.check_episodes:
+            try:  # as `arise evaluate --seed <seed + eval_episodes>` plays them: the seeds after the evaluation's
+                held_out = play(self.check_episodes, self.seed + self.eval_episodes)
+            except SimulatorError as error:  # the evaluation stands, and decides alone
+                fault = str(error)
+        score = evaluation.mean if held_out is None else Evaluation(evaluation.episodes + held_out.episodes).mean
+        best = score > self.score
+        if best:
+            self.score, self.scored_on = score, (self.eval_episodes, 0 if held_out is None else self.check_episodes)
+        return Verdict(best, held_out, score, fault)
+
+    @property
+    def stale(self) -> bool:
+        """Whether best.pt's score is over other episodes than a candidate's now is (a resume changed
+        best_check_episodes or eval_episodes)."""
+        return self.scored_on != self.scoring
+
+    def rescore(self, play: Play) -> str:
+        """Score best.pt, whose episodes `play` plays, as a candidate is now; a line that says so. A
+        SimulatorError leaves the score as it was."""
+        evaluation = play(self.eval_episodes, self.seed)
+        held_out = play(self.check_episodes, self.seed + self.eval_episodes)
+        recorded, self.score = self.score, Evaluation(evaluation.episodes + held_out.episodes).mean
+        self.scored_on = self.scoring
+        return (f"best.pt scored again on {self.eval_episodes} evaluation and {self.check_episodes} held-out "
+                f"episodes, as candidates now are: {self.score:.1f} (recorded {recorded:.1f})")

@@ -1,0 +1,54 @@
+"""best.py's choice of best.pt, on made-up episodes (pure logic; test_train covers it on real runs)."""
+
+from arise.best import BestChoice
+from arise.errors import SimulatorError
+from arise.evaluate import Episode, Evaluation
+
+
+def episodes(*returns: float) -> Evaluation:
+    return Evaluation([Episode(reward=r, length=1000, terminated=False) for r in returns])
+
+
+class Player:
+    """Plays the held-out episodes a candidate is asked for, recording each request."""
+
+    def __init__(self, *returns: float, fault: bool = False) -> None:
+        self.returns, self.fault, self.asked = returns, fault, []
+
+    def __call__(self, count: int, seed: int) -> Evaluation:
+        self.asked.append((count, seed))
+        if self.fault:
+            raise SimulatorError("the simulator returned NaN")
+        return episodes(*self.returns[:count])
+
+
+def test_held_out_episodes_are_played_for_a_candidate_only_and_join_its_score() -> None:
+    choice = BestChoice(eval_episodes=2, check_episodes=2, seed=7)
+    first = choice.judge(episodes(100, 100), Player(40, 40))
+    assert first.best and first.score == 70 and choice.score == 70 and choice.scored_on == (2, 2)
+    lucky = Player(0, 0)  # 90 on the evaluation, 0 held out: 45 over both, below best.pt's 70
+    verdict = choice.judge(episodes(90, 90), lucky)
+    assert not verdict.best and verdict.score == 45 and choice.score == 70
+    assert lucky.asked == [(2, 9)]  # the seeds after the evaluation's, as `arise evaluate --seed 9` plays them
+    below = Player(500, 500)
+    assert not choice.judge(episodes(60, 60), below).best and below.asked == []  # not a candidate: nothing played
+
+
+def test_a_held_out_fault_leaves_the_evaluation_to_decide() -> None:
+    choice = BestChoice(eval_episodes=2, check_episodes=3, seed=0)
+    verdict = choice.judge(episodes(10, 20), Player(fault=True))
+    assert verdict.best and verdict.held_out is None and "NaN" in verdict.fault
+    assert choice.score == 15 and choice.scored_on == (2, 0)  # its score is over the evaluation alone: stale
+    assert choice.stale
+
+
+def test_rescoring_plays_best_pt_on_the_episodes_candidates_now_get() -> None:
+    choice = BestChoice(eval_episodes=1, check_episodes=0, seed=3)
+    choice.judge(episodes(80), Player())
+    assert choice.score == 80 and not choice.stale
+    choice.check_episodes = 3  # a resume turned best_check_episodes on
+    assert choice.stale
+    best_pt = Player(50, 50, 50)
+    line = choice.rescore(best_pt)
+    assert best_pt.asked == [(1, 3), (3, 4)] and choice.score == 50 and not choice.stale
+    assert "1 evaluation and 3 held-out episodes" in line and "50.0 (recorded 80.0)" in line

@@ -103,8 +103,13 @@ def test_walk_renders_the_shipped_humanoid(tmp_path, capsys) -> None:
         assert gif.n_frames >= 10 and max(gif.size) == 240
         gif.seek(5)
         assert len(gif.convert("RGB").getcolors(4096)) <= 64  # a small palette without dithering keeps GIFs small
+    pybullet = tmp_path / "humanoid.gif"  # the report's body, drawn by PyBullet's own renderer
+    assert main(["walk", "--body", "humanoid", "--out", str(pybullet), "--max-steps", "30"]) == 0
+    assert str(pybullet) in capsys.readouterr().out
+    with Image.open(pybullet) as gif:
+        assert gif.n_frames >= 10 and max(gif.size) == 240
     assert main(["walk", "--body", "pendulum", "--out", str(out)]) == EXIT_USER_ERROR
-    assert "no policy is shipped for 'pendulum'; shipped: humanoid-mujoco" in capsys.readouterr().err
+    assert "no policy is shipped for 'pendulum'; shipped: humanoid, humanoid-mujoco" in capsys.readouterr().err
 
 
 def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> None:
@@ -121,6 +126,23 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
     finally:
         env.close()
     assert result.mean_length == 1000 and result.mean >= 6000  # walking; shipped at 2.3M steps: 6,173 here
+
+
+def test_shipped_pybullet_humanoid_policy_stands_and_moves_forward() -> None:
+    """The report's body: random actions fall after ~20 steps and travel 0.02 m; the shipped policy
+    (not yet walking: >= 2,500 with no falls is its threshold) stands the 1000 steps and shuffles 6 m
+    forward on these seeds (2,156 ± 10, 6.1 m here; it falls in ~1 of 10 other episodes)."""
+    from arise.bodies import EpisodeTracker, make_probe
+    from arise.envs import make_env
+    from arise.evaluate import evaluate
+
+    config, agent = load_agent(shipped("humanoid"))
+    env = make_env(config.env)
+    try:
+        result = evaluate(agent, env, 3, seed=0, tracker=EpisodeTracker(make_probe(env)))
+    finally:
+        env.close()
+    assert result.mean_length >= 700 and result.mean >= 1500 and result.mean_metric("distance") >= 4.0
 
 
 def test_the_camera_follows_the_walker() -> None:

@@ -38,8 +38,8 @@ def test_a_held_out_fault_leaves_the_evaluation_to_decide() -> None:
     choice = BestChoice(eval_episodes=2, check_episodes=3, seed=0)
     verdict = choice.judge(episodes(10, 20), Player(fault=True))
     assert verdict.best and verdict.held_out is None and "NaN" in verdict.fault
-    assert choice.score == 15 and choice.scored_on == (2, 0)  # its score is over the evaluation alone: stale
-    assert choice.stale
+    assert choice.score == 15  # over the evaluation alone; a resume does not score it again (an unbroken run
+    assert not choice.stale  # would not): resuming stays exact
 
 
 def test_rescoring_plays_best_pt_on_the_episodes_candidates_now_get() -> None:
@@ -52,3 +52,6 @@ def test_rescoring_plays_best_pt_on_the_episodes_candidates_now_get() -> None:
     line = choice.rescore(best_pt)
     assert best_pt.asked == [(1, 3), (3, 4)] and choice.score == 50 and not choice.stale
     assert "1 evaluation and 3 held-out episodes" in line and "50.0 (recorded 80.0)" in line
+    choice.check_episodes, choice.eval_episodes = 0, 2  # turned off again, more evaluation episodes
+    assert choice.stale and "2 evaluation and 0 held-out" in choice.rescore(best_pt)
+    assert best_pt.asked[2:] == [(2, 3)] and not choice.stale  # no held-out episodes asked for

@@ -131,7 +131,8 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
 def test_shipped_pybullet_humanoid_policy_stands_and_moves_forward() -> None:
     """The report's body: random actions fall after ~20 steps and travel 0.02 m; the shipped policy
     (not yet walking: >= 2,500 with no falls is its threshold) stands the 1000 steps and shuffles 6 m
-    forward on these seeds (2,156 ± 10, 6.1 m here; it falls in ~1 of 10 other episodes)."""
+    forward on these seeds (2,156 ± 10, 6.1 m on an AMD EPYC VM). It falls in ~1 of 10 other episodes,
+    and float rounding differs between CPUs, so the bounds leave room for one fall in the three."""
     from arise.bodies import EpisodeTracker, make_probe
     from arise.envs import make_env
     from arise.evaluate import evaluate

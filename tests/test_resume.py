@@ -241,7 +241,8 @@ def test_a_checkpoint_without_a_whole_epoch_count_is_refused(tmp_path, capsys) -
 
 
 @pytest.mark.parametrize("damage", [{"rng": {}}, {"rng": {"torch": "x"}}, {"progress": {}}, {"progress": "x"},
-                                    {"progress": "best_eval"}, {"step": "abc"}, {"step": -1}, {"config": "x"}])
+                                    {"progress": "best_eval"}, {"progress": "best_scored_on"}, {"step": "abc"},
+                                    {"step": -1}, {"config": "x"}])
 def test_a_checkpoint_with_malformed_counters_is_refused_before_a_file_changes(tmp_path, capsys, damage) -> None:
     from arise import checkpoint
 
@@ -250,6 +251,8 @@ def test_a_checkpoint_with_malformed_counters_is_refused_before_a_file_changes(t
     saved = {k: v for k, v in checkpoint.load(latest).items() if k != "format"}
     if damage == {"progress": "best_eval"}:  # a checkpoint that trained a whole epoch, then failed to compare
         damage = {"progress": {**saved["progress"], "best_eval": "x"}}
+    if damage == {"progress": "best_scored_on"}:  # one count where two belong
+        damage = {"progress": {**saved["progress"], "best_scored_on": [1]}}
     checkpoint.save({**saved, **damage}, latest)
     before = files_of(tmp_path / "r")
     assert main(["train", "--resume", str(tmp_path / "r"), "--set", "epochs=3"]) == EXIT_USER_ERROR

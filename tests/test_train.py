@@ -195,12 +195,18 @@ def test_best_check_episodes_choose_best_pt_on_evaluation_and_held_out_episodes(
 
 
 def test_a_resume_that_turns_best_check_on_scores_best_pt_on_the_held_out_episodes_too(tmp_path, capsys) -> None:
+    import shutil
+
+    import torch
+
     from arise import checkpoint
     from arise.envs import make_env
     from arise.evaluate import evaluate, load_agent
     from arise.train import resume
 
-    run = train(validate({**TINY, "seed": 6}), tmp_path, "run").run_dir  # best.pt on its evaluation alone
+    # SAC: its exploration draws from torch's generator, which loading best.pt must leave alone
+    run = train(validate({**TINY, "algorithm": "sac", "seed": 6}), tmp_path, "run").run_dir  # best.pt: evaluation alone
+    unchanged = shutil.copytree(run, tmp_path / "unchanged")
     _, agent = load_agent(run, "best.pt")
     env = make_env("pendulum")
     try:  # the evaluation's seed and the two after it (Pendulum keeps nothing across resets: one env will do)
@@ -212,5 +218,12 @@ def test_a_resume_that_turns_best_check_on_scores_best_pt_on_the_held_out_episod
     assert f"held-out episodes, as candidates now are: {both:.1f}" in capsys.readouterr().out
     progress = checkpoint.load(run, "latest.pt", needs=("progress",))["progress"]
     assert progress["best_scored_on"] == [TINY["eval_episodes"], 2]
+    resume(unchanged, ["epochs=4"])  # rescoring changes which policy best.pt holds, never what the run learns
+    trained = [checkpoint.load(path, "latest.pt", needs=("agent",))["agent"] for path in (run, unchanged)]
+    for part in ("actor", "critic"):
+        for name, tensor in trained[0][part].items():
+            assert torch.equal(tensor, trained[1][part][name]), f"{part}.{name}"
     resume(run, ["epochs=5"])  # scored on these episodes already: not again
     assert "scored again" not in capsys.readouterr().out
+    resume(run, ["epochs=6", "best_check_episodes=0"])  # turned off: scored on the evaluation alone again
+    assert "scored again on 1 evaluation and 0 held-out episodes" in capsys.readouterr().out

@@ -20,18 +20,18 @@ class Verdict:
     """What an evaluation decided about best.pt."""
 
     best: bool  # the evaluated policy becomes best.pt
-    held_out: Evaluation | None  # the held-out episodes played for it (None: not a candidate, or they faulted)
-    score: float  # its mean over the evaluation and the held-out episodes
+    held_out: Evaluation | None  # the held-out episodes played for it (None: not a candidate, none asked, a fault)
+    score: float  # its mean over the evaluation and those held-out episodes (the evaluation's alone without them)
     fault: str | None = None  # why the held-out episodes were not played to the end
 
 
 class BestChoice:
-    """best.pt's score, and the episodes it is a mean over, across an evaluation's verdicts and resumes."""
+    """best.pt's score, and the settings it was scored under, across an evaluation's verdicts and resumes."""
 
     def __init__(self, eval_episodes: int, check_episodes: int, seed: int) -> None:
         self.eval_episodes, self.check_episodes, self.seed = eval_episodes, check_episodes, seed
         self.score = float("-inf")
-        self.scored_on = self.scoring  # (evaluation episodes, held-out episodes)
+        self.scored_on = self.scoring  # (eval_episodes, best_check_episodes) when best.pt was scored
 
     @property
     def scoring(self) -> tuple[int, int]:
@@ -50,13 +50,13 @@ class BestChoice:
                 fault = str(error)
         score = evaluation.mean if held_out is None else Evaluation(evaluation.episodes + held_out.episodes).mean
         best = score > self.score
-        if best:
-            self.score, self.scored_on = score, (self.eval_episodes, 0 if held_out is None else self.check_episodes)
+        if best:  # a held-out fault is no reason to score it again on resume: an unbroken run would not
+            self.score, self.scored_on = score, self.scoring
         return Verdict(best, held_out, score, fault)
 
     @property
     def stale(self) -> bool:
-        """Whether best.pt's score is over other episodes than a candidate's now is (a resume changed
+        """Whether best.pt was scored on other episodes than a candidate now is (a resume changed
         best_check_episodes or eval_episodes)."""
         return self.scored_on != self.scoring
 
@@ -64,8 +64,9 @@ class BestChoice:
         """Score best.pt, whose episodes `play` plays, as a candidate is now; a line that says so. A
         SimulatorError leaves the score as it was."""
         evaluation = play(self.eval_episodes, self.seed)
-        held_out = play(self.check_episodes, self.seed + self.eval_episodes)
-        recorded, self.score = self.score, Evaluation(evaluation.episodes + held_out.episodes).mean
+        held_out = play(self.check_episodes, self.seed + self.eval_episodes) if self.check_episodes else None
+        episodes = evaluation.episodes + (held_out.episodes if held_out else [])
+        recorded, self.score = self.score, Evaluation(episodes).mean
         self.scored_on = self.scoring
         return (f"best.pt scored again on {self.eval_episodes} evaluation and {self.check_episodes} held-out "
                 f"episodes, as candidates now are: {self.score:.1f} (recorded {recorded:.1f})")

@@ -28,7 +28,7 @@ from arise.bodies import BodyProbe, EpisodeTracker, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_number, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
-from arise.errors import CheckpointError, ConfigError, DivergedError, SimulatorError
+from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, SimulatorError
 from arise.evaluate import Evaluation, evaluate, load_agent
 from arise.log import (
     ALGORITHM_FIELDS,
@@ -311,9 +311,11 @@ class Trainer:
         if not self.best.stale or not path.is_file():
             return
         try:
-            _, agent = load_agent(path)
+            # building its (CPU) networks draws from torch's generator, already restored: this run's must not move
+            with torch.random.fork_rng(devices=[]):
+                _, agent = load_agent(path)
             print(self.best.rescore(lambda episodes, seed: self._play(episodes, seed, agent)))
-        except (CheckpointError, SimulatorError) as error:
+        except AriseError as error:  # a damaged best.pt, a simulator fault: best.pt keeps its score
             print(f"warning: best.pt cannot be scored again ({error}); the next candidates are measured against "
                   f"its recorded {self.best.score:.1f}")
 
@@ -325,8 +327,12 @@ class Trainer:
         if not isinstance(best_eval, int | float) or math.isnan(best_eval):
             raise ValueError(f"best_eval {best_eval!r} is not a return")
         self.step, self.episodes, self.best.score = payload["step"], payload["episodes"], float(best_eval)
-        saved = payload["config"]  # checkpoints before the record: as the settings in force when it was written
-        scored_on = progress.get("best_scored_on") or (saved["eval_episodes"], saved.get("best_check_episodes", 0))
+        # checkpoints before the record: the settings in force when they were written (a resume that had turned
+        # best_check_episodes on kept the evaluation-only score: such a best.pt is not scored again)
+        saved = payload["config"]
+        scored_on = progress.get("best_scored_on") or [saved["eval_episodes"], saved.get("best_check_episodes", 0)]
+        if not (isinstance(scored_on, list) and len(scored_on) == 2 and all(is_whole_number(n) for n in scored_on)):
+            raise ValueError(f"best_scored_on {scored_on!r} is not two episode counts")
         self.best.scored_on = (int(scored_on[0]), int(scored_on[1]))
         self.recent_returns.extend(float(value) for value in progress["recent_returns"])
         self.elapsed_before = float(progress["elapsed_s"])
@@ -571,7 +577,8 @@ class Trainer:
         # same seeds scored 1,467 and 1,588 at two evaluations of one run (and otherwise than `arise evaluate`)
         env = make_env(self.config.env)
         try:
-            return evaluate(agent or self.agent, env, episodes, seed, EpisodeTracker(make_probe(env)))
+            return evaluate(self.agent if agent is None else agent, env, episodes, seed,
+                            EpisodeTracker(make_probe(env)))
         finally:
             env.close()
 

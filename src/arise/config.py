@@ -65,6 +65,10 @@ class RunConfig(BaseModel):
         "episodes.csv logs as reward_NAME, e.g. {\"progress\": 2} on humanoid): the stored reward becomes the env's "
         "plus (weight - 1) x that component; unnamed components keep weight 1. Evaluations and logged returns "
         "stay the env's own.")
+    training_episode_limit: int = Field(
+        0, ge=0, description="Training episodes end after this many steps (a time limit: their values are "
+        "bootstrapped, not counted as falls); 0: the env's own limit. More starts per step, for a policy whose "
+        "falls come in an episode's first steps. Evaluations keep the env's limit.")
     sigma: float = Field(0.2, ge=0, description="Noise scale: OU sigma, or Gaussian std.")
     tau: float = Field(0.001, gt=0, le=1, description="Soft target update rate.")
     theta: float = Field(0.15, ge=0, description="OU mean reversion rate.")

@@ -58,8 +58,8 @@ RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_epis
                          "resume_conservatism", "precision", "max_nonfinite", "critic_loss_limit"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
-RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights", "actor_learning_rate", "critic_learning_rate",
-                      "lr_decay_milestones", "lr_decay_factor"}
+RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights", "training_episode_limit", "actor_learning_rate",
+                      "critic_learning_rate", "lr_decay_milestones", "lr_decay_factor"}
 RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
 DAMAGED_CHECKPOINT_FIX = "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run"
 
@@ -434,6 +434,8 @@ class Trainer:
                     continue
                 if self.observe is not None:
                     self.observe(next_obs)
+                if c.training_episode_limit and self.episode_length + 1 >= c.training_episode_limit:
+                    truncated = True  # the training time limit: stored as the env's own limit is
                 reward = float(reward)
                 stored = reward if self.reward_shaping is None else reward + self.reward_shaping(info)
                 self.memory.remember(self.obs, action, stored * c.reward_multiply, next_obs, terminated, truncated,

@@ -1,12 +1,14 @@
 """Policy files (the acting part of a checkpoint) and `arise walk` with the shipped policy."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from PIL import Image
 
 from arise.cli import EXIT_USER_ERROR, main
 from arise.config import validate
-from arise.evaluate import load_agent
+from arise.evaluate import Evaluation, load_agent
 from arise.policy import shipped
 from arise.train import train
 from tests.test_train import TINY
@@ -112,19 +114,24 @@ def test_walk_renders_the_shipped_humanoid(tmp_path, capsys) -> None:
     assert "no policy is shipped for 'pendulum'; shipped: humanoid, humanoid-mujoco" in capsys.readouterr().err
 
 
-def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> None:
-    """Random actions fall after ~25 steps on Humanoid-v5; the shipped policy stays up the whole
-    1000-step episode, and walks: >= 6000 is the walking threshold."""
+def three_evaluation_episodes(policy: Path) -> Evaluation:
+    """The policy's first 3 evaluation episodes (`arise evaluate POLICY --episodes 3`), with its body's metrics."""
     from arise.bodies import EpisodeTracker, make_probe
     from arise.envs import make_env
     from arise.evaluate import evaluate
 
-    config, agent = load_agent(shipped("humanoid-mujoco"))
+    config, agent = load_agent(policy)
     env = make_env(config.env)
     try:
-        result = evaluate(agent, env, 3, seed=0, tracker=EpisodeTracker(make_probe(env)))
+        return evaluate(agent, env, 3, seed=0, tracker=EpisodeTracker(make_probe(env)))
     finally:
         env.close()
+
+
+def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> None:
+    """Random actions fall after ~25 steps on Humanoid-v5; the shipped policy stays up the whole
+    1000-step episode, and walks: >= 6000 is the walking threshold."""
+    result = three_evaluation_episodes(shipped("humanoid-mujoco"))
     assert result.mean_length == 1000 and result.mean >= 6000  # walking; shipped at 2.3M steps: 6,173 here
 
 
@@ -133,16 +140,7 @@ def test_shipped_pybullet_humanoid_policy_stands_and_moves_forward() -> None:
     (not yet walking: >= 2,500 with no falls is its threshold) stands the 1000 steps and shuffles 6 m
     forward on these seeds (2,156 ± 10, 6.1 m on an AMD EPYC VM). It falls in ~1 of 10 other episodes,
     and float rounding differs between CPUs, so the bounds leave room for one fall in the three."""
-    from arise.bodies import EpisodeTracker, make_probe
-    from arise.envs import make_env
-    from arise.evaluate import evaluate
-
-    config, agent = load_agent(shipped("humanoid"))
-    env = make_env(config.env)
-    try:
-        result = evaluate(agent, env, 3, seed=0, tracker=EpisodeTracker(make_probe(env)))
-    finally:
-        env.close()
+    result = three_evaluation_episodes(shipped("humanoid"))
     assert result.mean_length >= 700 and result.mean >= 1500 and result.mean_metric("distance") >= 4.0
 
 

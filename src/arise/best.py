@@ -15,6 +15,11 @@ from arise.evaluate import Evaluation
 Play = Callable[[int, int], Evaluation]
 
 
+def mean_over(evaluation: Evaluation, held_out: Evaluation | None) -> float:
+    """The mean return over an evaluation's episodes and the held-out ones played with it."""
+    return Evaluation(evaluation.episodes + (held_out.episodes if held_out else [])).mean
+
+
 @dataclass
 class Verdict:
     """What an evaluation decided about best.pt."""
@@ -48,7 +53,7 @@ class BestChoice:
                 held_out = play(self.check_episodes, self.seed + self.eval_episodes)
             except SimulatorError as error:  # the evaluation stands, and decides alone
                 fault = str(error)
-        score = evaluation.mean if held_out is None else Evaluation(evaluation.episodes + held_out.episodes).mean
+        score = mean_over(evaluation, held_out)
         best = score > self.score
         if best:  # a held-out fault is no reason to score it again on resume: an unbroken run would not
             self.score, self.scored_on = score, self.scoring
@@ -65,8 +70,7 @@ class BestChoice:
         SimulatorError leaves the score as it was."""
         evaluation = play(self.eval_episodes, self.seed)
         held_out = play(self.check_episodes, self.seed + self.eval_episodes) if self.check_episodes else None
-        episodes = evaluation.episodes + (held_out.episodes if held_out else [])
-        recorded, self.score = self.score, Evaluation(episodes).mean
+        recorded, self.score = self.score, mean_over(evaluation, held_out)
         self.scored_on = self.scoring
         return (f"best.pt scored again on {self.eval_episodes} evaluation and {self.check_episodes} held-out "
                 f"episodes, as candidates now are: {self.score:.1f} (recorded {recorded:.1f})")

@@ -291,6 +291,14 @@ def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, ca
     for command in (["status", str(run)], ["plot", str(run), "--out", str(tmp_path / "p.png")]):
         assert main(command) == EXIT_USER_ERROR
         assert "line 2, column step: '' is not a step count" in capsys.readouterr().err
+    column = lines[0].split(",").index("eval/mean_return")
+    evaluated = next(i for i, line in enumerate(lines) if i and line.split(",")[column])
+    edited = lines[evaluated].split(",")
+    edited[column] = "inf"  # evaluation refuses a non-finite return, so this is an edit: not a point off the axes
+    metrics.write_text("\n".join([*lines[:evaluated], ",".join(edited), *lines[evaluated + 1:]]) + "\n")
+    for command in (["status", str(run)], ["plot", str(run), "--out", str(tmp_path / "p.png")]):
+        assert main(command) == EXIT_USER_ERROR
+        assert f"line {evaluated + 1}, column eval/mean_return: 'inf' is not a return" in capsys.readouterr().err
     metrics.write_text("step,eval/mean_return\n100,-5\n200,-3\n")  # not a file arise wrote
     assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == EXIT_USER_ERROR
     assert "has no train/critic_loss column" in capsys.readouterr().err

@@ -131,6 +131,16 @@ def _count(path: Path, number: int, column: str, cell: str) -> float:
     return value
 
 
+def _return(path: Path, number: int, column: str, cell: str) -> float:
+    """An evaluation's return: empty where the epoch did not evaluate, never infinite (evaluation refuses
+    a non-finite return, so an inf is an edit or damage, not a point to plot off the axes)."""
+    value = _number(path, number, column, cell)
+    if math.isinf(value):
+        raise AriseError(f"'{path}' line {number}, column {column}: {cell!r} is not a return an evaluation "
+                         "gives; the file is damaged: repair or remove that line")
+    return value
+
+
 def replace_rows(path: Path, rows: list[list[str]]) -> None:
     """Rewrite a CSV so that a kill or power loss leaves the old file or the new one, whole."""
     tmp = path.with_suffix(".tmp")
@@ -155,7 +165,8 @@ def read_csv(path: Path) -> dict[str, list[float]]:
     if not path.is_file():
         raise AriseError(f"'{path}' not found: give a run directory that has finished an epoch")
     header, body = whole_rows(path)
-    columns = {key: [(_count if key == "step" else _number)(path, number, key, cell)
+    parsers = {"step": _count, "eval/mean_return": _return}
+    columns = {key: [parsers.get(key, _number)(path, number, key, cell)
                      for number, cell in enumerate((r[i] for r in body), start=2)]
                for i, key in enumerate(header)}
     return columns if body else {}

@@ -35,7 +35,7 @@ def save_figure(fig: plt.Figure, out: Path, dpi: int) -> Path:
 
 
 def _finite(xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]:
-    pairs = [(x, y) for x, y in zip(xs, ys, strict=True) if not math.isnan(y)]
+    pairs = [(x, y) for x, y in zip(xs, ys, strict=True) if math.isfinite(y)]
     return [p[0] for p in pairs], [p[1] for p in pairs]
 
 

@@ -187,6 +187,8 @@ def test_help_and_envs(capsys) -> None:
     assert code == 0 and "HumanoidBulletEnv-v0" in out and "Humanoid-v5" in out
     code, out, _ = run_cli(["train", "--help-config"], capsys)
     assert code == 0 and "noise_threshold" in out and "Epoch from which no noise" in out
+    assert "  algorithm (one of 'ddpg', 'td3', 'sac', default 'ddpg')" in out  # the choices, not "Literal"
+    assert "  tau (float, > 0, <= 1, default" in out and "  seed (int, >= 0, < 4294967296, default" in out  # ranges
     defaults = RunConfig().model_dump()  # every key with the default a config that leaves it out gets
     for key, value in defaults.items():
         assert f"  {key} (" in out and f", default {value!r}): " in out.split(f"  {key} (", 1)[1].split("\n")[0], key

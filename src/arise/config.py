@@ -12,7 +12,7 @@ import json
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -398,10 +398,21 @@ def dump(config: RunConfig, path: Path) -> None:
     path.write_text(json.dumps(config.model_dump(), indent=2) + "\n")
 
 
+_BOUNDS = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<", "min_length": "length >="}
+
+
+def _kind(field: Any) -> str:
+    """A field's type as a user writes it: a Literal's choices, a number's range ('float, > 0, <= 1')."""
+    annotation = field.annotation
+    if get_origin(annotation) is Literal:
+        return "one of " + ", ".join(repr(choice) for choice in get_args(annotation))
+    kind = annotation.__name__ if isinstance(annotation, type) else str(annotation).replace("typing.", "")
+    bounds = [f"{sign} {getattr(rule, name)}" for rule in field.metadata for name, sign in _BOUNDS.items()
+              if hasattr(rule, name)]
+    return ", ".join([kind, *bounds])
+
+
 def describe() -> str:
-    """Every field with its type, default and meaning, for `--help-config`."""
-    lines = []
-    for name, field in RunConfig.model_fields.items():
-        kind = getattr(field.annotation, "__name__", str(field.annotation)).replace("typing.", "")
-        lines.append(f"  {name} ({kind}, default {field.default!r}): {field.description}")
-    return "\n".join(lines)
+    """Every field with its type (choices, range), default and meaning, for `--help-config`."""
+    return "\n".join(f"  {name} ({_kind(field)}, default {field.default!r}): {field.description}"
+                     for name, field in RunConfig.model_fields.items())

@@ -165,7 +165,7 @@ def read_csv(path: Path) -> dict[str, list[float]]:
     if not path.is_file():
         raise AriseError(f"'{path}' not found: give a run directory that has finished an epoch")
     header, body = whole_rows(path)
-    parsers = {"step": _count, "eval/mean_return": _return}
+    parsers = {"step": _count, "eval/mean_return": _return, "eval/held_out_return": _return}
     columns = {key: [parsers.get(key, _number)(path, number, key, cell)
                      for number, cell in enumerate((r[i] for r in body), start=2)]
                for i, key in enumerate(header)}

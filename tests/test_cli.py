@@ -1,6 +1,7 @@
 """Every bad input fails before training with one line on stderr, exit code 2, and no lost data."""
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -260,6 +261,13 @@ def test_a_resume_refuses_options_it_would_ignore(extra, tmp_path, capsys) -> No
     assert main(["train", "--resume", str(tmp_path / "run"), *extra]) == EXIT_USER_ERROR
     err = capsys.readouterr().err
     assert ("drop --name and --runs-dir" in err or "drop CONFIG" in err) and err.count("\n") == 1
+
+
+def test_single_run_curves_leave_out_points_that_are_not_finite() -> None:
+    from arise.plots import _finite
+
+    # a diverged critic's inf loss would stretch the panel's axis; an epoch without evaluation is NaN
+    assert _finite([1, 2, 3, 4], [1.0, math.inf, math.nan, -2.0]) == ([1, 4], [1.0, -2.0])
 
 
 def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, capsys) -> None:

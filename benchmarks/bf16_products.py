@@ -1,5 +1,6 @@
 """bfloat16 against float32 matrix products on this CPU, one thread: why training refuses `precision: bf16`
-where torch has no native bf16 kernels (`arise.runtime.cpu_has_bf16_products()` is False: AVX2-only CPUs).
+where the CPU has no bfloat16 matrix units (`arise.runtime.cpu_has_bf16_products()` is False: AVX2-only CPUs,
+where torch falls back to a reference kernel, and plain AVX-512, where oneDNN emulates bf16).
 
     python benchmarks/bf16_products.py
 """

@@ -2,7 +2,7 @@
 
 import torch
 
-from arise.runtime import configure
+from arise.runtime import configure, has_bf16_units
 
 
 def test_configure_flushes_subnormal_floats_and_sets_the_threads() -> None:
@@ -15,3 +15,11 @@ def test_configure_flushes_subnormal_floats_and_sets_the_threads() -> None:
         assert (torch.tensor([1e-30]) * 1.0).item() > 0  # normal numbers untouched
     finally:
         torch.set_num_threads(threads)
+
+
+def test_bf16_counts_as_native_only_with_bfloat16_matrix_units() -> None:
+    skylake = {"fma", "avx2", "avx512f", "avx512dq", "avx512cd", "avx512bw", "avx512vl"}  # oneDNN emulates bf16
+    assert not has_bf16_units(skylake)
+    assert not has_bf16_units({"fma", "avx2"})  # AMD Zen 3: a reference kernel
+    assert has_bf16_units(skylake | {"avx512_vnni", "avx512_bf16"})  # Cooper Lake
+    assert has_bf16_units(skylake | {"avx512_vnni", "amx_tile", "amx_bf16"})  # Sapphire Rapids

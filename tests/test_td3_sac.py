@@ -100,7 +100,7 @@ def test_checkpoint_round_trip_gives_identical_behaviour(tmp_path, make) -> None
 @pytest.mark.parametrize("algorithm", ["td3", "sac"])
 def test_solves_pendulum_within_20k_steps(tmp_path, monkeypatch, algorithm: str, precision: str) -> None:
     # bf16's learning is checked on every CPU: where bf16 products are not native, training refuses them
-    # as 16-65x slower, but they still compute
+    # as 3-65x slower, but they still compute
     monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: True)
     config = load(f"{algorithm}/pendulum", ["plot=none", "seed=0", f"precision={precision}"])
     result = train(config, tmp_path, algorithm)

@@ -33,13 +33,37 @@ def keep_tensors_on_the_heap() -> bool:
         return False
 
 
-def cpu_has_bf16_products() -> bool:
-    """Whether this CPU multiplies bfloat16 matrices natively (AVX-512 or AMX, through oneDNN).
+# CPU flags of bfloat16 matrix units: Cooper Lake and later Xeons (AVX512-BF16), Sapphire Rapids (AMX).
+_BF16_UNIT_FLAGS = frozenset({"avx512_bf16", "amx_bf16"})
 
-    Without it (an AVX2-only CPU: AMD Zen 3, older Intel) torch falls back to a reference kernel: a
-    [256, 256] x [256, 256] bf16 product took 27.7 ms against float32's 0.42 ms on this project's
-    AMD EPYC VM (docs/results.md)."""
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+def has_bf16_units(cpu_flags: set[str]) -> bool:
+    """Whether a CPU with these /proc/cpuinfo flags multiplies bfloat16 matrices in hardware.
+
+    oneDNN also accepts bf16 on plain AVX-512 (Skylake), emulating it: 3.1-4.1x slower than float32 on
+    this project's Skylake VM. AVX2-only CPUs fall back to a reference kernel: a [256, 256] x [256, 256]
+    bf16 product took 27.7 ms against float32's 0.42 ms on its AMD EPYC VM (docs/results.md)."""
+    return bool(cpu_flags & _BF16_UNIT_FLAGS)
+
+
+def cpu_flags() -> set[str] | None:
+    """This CPU's feature flags, or None where the kernel does not list them (not Linux)."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("flags"):
+                    return set(line.partition(":")[2].split())
+    except OSError:
+        pass
+    return None
+
+
+def cpu_has_bf16_products() -> bool:
+    """Whether bfloat16 matrix products run faster than float32 here (`precision: bf16` pays)."""
+    flags = cpu_flags()
+    if flags is None:  # no flags to read: trust oneDNN's own answer
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return has_bf16_units(flags)
 
 
 def ram_bytes() -> int:

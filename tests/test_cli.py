@@ -240,6 +240,27 @@ def test_status_reports_progress_evaluations_and_checkpoint(tmp_path, capsys) ->
     assert "is not a run directory" in capsys.readouterr().err
 
 
+def test_status_splits_the_last_evaluation_into_reward_a_step_where_the_body_reports_components(
+        tmp_path, capsys) -> None:
+    from arise.config import validate
+    from arise.train import train
+
+    from .test_train import TINY
+
+    humanoid = train(validate({**TINY, "env": "humanoid", "epochs": 1}), tmp_path, "humanoid").run_dir
+    pendulum = train(validate({**TINY, "epochs": 1}), tmp_path, "pendulum").run_dir
+    capsys.readouterr()
+    assert main(["status", str(humanoid)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    parts_line = lines[lines.index(next(line for line in lines if "last evaluation" in line)) + 1]
+    names = [part.split()[0] for part in parts_line.removeprefix("  its reward a step: ").split(", ")]
+    assert names == ["alive", "progress", "electricity_cost", "joints_at_limit_cost", "feet_collision_cost"]
+    alive = float(parts_line.split("alive ")[1].split(",")[0])
+    assert 1.0 < alive <= 2.0  # +2 a step while up, -1 on the fall that ends the episode
+    assert main(["status", str(pendulum)]) == 0
+    assert "reward a step" not in capsys.readouterr().out  # Pendulum reports no components
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["evaluate", "runs/x", "--seed", "-1"], "--seed: must be from 0 to 2**32 - 1 (got -1)"),
     (["evaluate", "runs/x", "--episodes", "0"], "--episodes: must be at least 1 (got 0)"),

@@ -43,6 +43,17 @@ def evaluation_line(metrics: dict[str, list[float]], row: int) -> str:
     return f"{text} at {metrics['step'][row]:,.0f} steps"
 
 
+def reward_parts_line(metrics: dict[str, list[float]], row: int) -> str | None:
+    """The evaluation's reward components a step (a body that reports them: the PyBullet humanoid's alive,
+    progress and costs), which say what its return is made of: 2,500 in 1,000 steps needs 2.5 a step."""
+    length = metrics.get("eval/mean_length", [math.nan])[row]
+    parts = {key.removeprefix("eval/reward_"): values[row] for key, values in metrics.items()
+             if key.startswith("eval/reward_") and not math.isnan(values[row])}
+    if not parts or math.isnan(length) or length <= 0:
+        return None
+    return "  its reward a step: " + ", ".join(f"{name} {total / length:+.2f}" for name, total in parts.items())
+
+
 def run_status(run_dir: Path) -> str:
     """A few lines: progress and speed, last and best evaluation, checkpoint and memory files."""
     metrics_path = run_dir / "metrics.csv"
@@ -92,6 +103,8 @@ def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: 
         at_best_pt = [r for r in rows if metrics["step"][r] == best_step]
         best_row = at_best_pt[-1] if at_best_pt else max(rows, key=lambda r: evaluations[r])
         lines.append(f"  last evaluation: {evaluation_line(metrics, last[0])}")
+        if parts := reward_parts_line(metrics, last[0]):
+            lines.append(parts)
         lines.append(f"  best evaluation{' (best.pt)' if at_best_pt else ''}: {evaluation_line(metrics, best_row)}")
     return lines
 

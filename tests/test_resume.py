@@ -392,6 +392,14 @@ def test_a_sac_resumed_without_its_memory_is_held_near_a_trailing_policy_exactly
     policy = export(tmp_path / "split", tmp_path / "policy.pt", which=checkpoint.LATEST)
     assert not [key for key in policy["agent"] if "anchor" in key]  # acting never reads the trailing copy
     shutil.copytree(tmp_path / "split", tmp_path / "off")
+    for name in ("same", "longer"):
+        shutil.copytree(tmp_path / "split", tmp_path / name)
+    resume(tmp_path / "same", ["epochs=7"])
+    resume(tmp_path / "longer", ["epochs=7", "resume_anchor_updates=1000"])  # with its memory: the pull prolonged
+    assert "lasts 1000 more updates" in capsys.readouterr().out
+    same, longer = (checkpoint.load(tmp_path / n / "checkpoints" / "latest.pt")["agent"] for n in ("same", "longer"))
+    assert (same["anchor_updates_left"], longer["anchor_updates_left"]) == (249 - 100, 1000 - 100)  # an epoch since
+    assert all(torch.equal(same["anchor"][k], longer["anchor"][k]) for k in same["anchor"])  # the same trailing copy
     resume(tmp_path / "off", ["epochs=7", "resume_anchor=0"])  # with its memory: the saved pull turned off
     assert "anchor" not in checkpoint.load(tmp_path / "off" / "checkpoints" / "latest.pt")["agent"]
     weights = {**values, "load_weights": True, "weights_path": str(tmp_path / "split"), "epochs": 2}

@@ -146,7 +146,10 @@ class RunConfig(BaseModel):
                                      "copy of resume_anchor follows the policy.")
     resume_anchor_updates: int | None = Field(None, ge=1, description="Updates that resume_anchor's pull lasts "
                                               "from the resume that starts it (null: buffer_size); a later resume "
-                                              "with the memory continues it where it stood.")
+                                              "with the memory continues it where it stood, or, where it changes "
+                                              "this value, for that many more updates. Its end is abrupt: on the "
+                                              "PyBullet humanoid it felled the policy within 1k updates "
+                                              "(docs/results.md), so keep it long.")
     critic_conservatism: float = Field(0.0, ge=0, description="SAC: weight of CQL's gap (Kumar et al. 2020) in "
                                        "the critics' loss, mean Q at the policy's actions minus mean Q at the "
                                        "memory's (the same states), which penalises valuing actions the memory "

@@ -50,8 +50,8 @@ AVERAGE_WINDOW = 100  # episodes in the running average reward
 CRITIC_LOSS_WINDOW = 50  # epochs whose median critic loss critic_loss_limit compares an epoch's with
 CRITIC_LOSS_MIN_EPOCHS = 10  # ... from this many on: a memory-less resume's critics ran away 30 epochs in
 # What a resume may change that leaves what a run learns alone, so that sweeps and seed bands ignore it too: the
-# resume_* remedies act only in a memory-less resume, precision is arithmetic, and the tolerances change what is
-# learnt only where they stop it
+# resume_* remedies act only in a memory-less resume and while its pull lasts, precision is arithmetic, and the
+# tolerances change what is learnt only where they stop it
 RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "best_check_episodes",
                          "checkpoint_interval", "threads", "save_buffer", "keep_policies", "description",
                          "resume_refill", "resume_anchor", "resume_anchor_tau", "resume_anchor_updates",
@@ -294,6 +294,13 @@ class Trainer:
         c = self.config
         if c.resume_anchor == 0 and hasattr(self.agent, "stop_anchor"):  # a saved pull turned off on this resume
             self.agent.stop_anchor()
+        saved = payload.get("config")
+        if (memory is not None and getattr(self.agent, "anchor", None) is not None and isinstance(saved, dict)
+                and c.resume_anchor_updates != saved.get("resume_anchor_updates")):
+            # its end is abrupt, and it felled a policy within 1k updates (docs/results.md): a resume may prolong it
+            updates = c.resume_anchor_updates or c.buffer_size
+            self.agent.hold_anchor_for(updates)
+            print(f"the pull towards the trailing copy lasts {updates} more updates (resume_anchor_updates)")
         if memory is None:  # a checkpoint without its memory: gather transitions with the policy before updating
             self.min_memory = max(c.batch_size, c.warm_up, min(c.resume_refill, c.buffer_size))
             print(f"resuming without the replay memory: {self.min_memory} transitions with the policy "

@@ -73,6 +73,10 @@ class SAC:
     def stop_anchor(self) -> None:
         self.anchor, self.anchor_updates_left = None, 0
 
+    def hold_anchor_for(self, updates: int) -> None:
+        """The pull in progress, its trailing copy unchanged, lasts `updates` more updates."""
+        self.anchor_updates_left = updates
+
     def begin_epoch(self, epoch: int) -> None:
         c = self.config
         self.epoch = epoch

@@ -43,15 +43,20 @@ def evaluation_line(metrics: dict[str, list[float]], row: int) -> str:
     return f"{text} at {metrics['step'][row]:,.0f} steps"
 
 
+def reward_a_step(metrics: dict[str, list[float]], row: int) -> dict[str, float]:
+    """An evaluation's reward components a step, by name (a body that reports them: the PyBullet humanoid's
+    alive, progress and costs), which say what its return is made of; empty where the row has none."""
+    length = metrics["eval/mean_length"][row] if "eval/mean_length" in metrics else math.nan
+    if math.isnan(length) or length <= 0:
+        return {}
+    return {key.removeprefix("eval/reward_"): values[row] / length for key, values in metrics.items()
+            if key.startswith("eval/reward_") and not math.isnan(values[row])}
+
+
 def reward_parts_line(metrics: dict[str, list[float]], row: int) -> str | None:
-    """The evaluation's reward components a step (a body that reports them: the PyBullet humanoid's alive,
-    progress and costs), which say what its return is made of: 2,500 in 1,000 steps needs 2.5 a step."""
-    length = metrics.get("eval/mean_length", [math.nan])[row]
-    parts = {key.removeprefix("eval/reward_"): values[row] for key, values in metrics.items()
-             if key.startswith("eval/reward_") and not math.isnan(values[row])}
-    if not parts or math.isnan(length) or length <= 0:
-        return None
-    return "  its reward a step: " + ", ".join(f"{name} {total / length:+.2f}" for name, total in parts.items())
+    """reward_a_step as a status line: 2,500 in 1,000 steps needs 2.5 a step."""
+    parts = reward_a_step(metrics, row)
+    return "  its reward a step: " + ", ".join(f"{n} {v:+.2f}" for n, v in parts.items()) if parts else None
 
 
 def run_status(run_dir: Path) -> str:

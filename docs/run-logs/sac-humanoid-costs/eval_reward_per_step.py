@@ -8,22 +8,21 @@ must beat the electricity and joints-at-limit costs by 0.5 a step. --plot draws 
 """
 
 import argparse
-import csv
+import math
 from pathlib import Path
+
+from arise.log import read_csv
+from arise.status import reward_a_step
 
 PARTS = ("alive", "progress", "electricity_cost", "joints_at_limit_cost")
 
 
 def per_step(path: Path) -> list[tuple[int, float, float, dict[str, float]]]:
     """(step, return, length, {part: its reward a step}) of each evaluation."""
-    with open(path, newline="") as handle:
-        rows = [r for r in csv.DictReader(handle) if r["eval/mean_return"] and r.get("eval/reward_alive")]
-    out = []
-    for row in rows:
-        length = float(row["eval/mean_length"])
-        parts = {p: float(row[f"eval/reward_{p}"]) / length for p in PARTS}
-        out.append((int(float(row["step"])), float(row["eval/mean_return"]), length, parts))
-    return out
+    metrics = read_csv(path)
+    return [(int(metrics["step"][row]), value, metrics["eval/mean_length"][row], parts)
+            for row, value in enumerate(metrics["eval/mean_return"])
+            if not math.isnan(value) and (parts := reward_a_step(metrics, row))]
 
 
 def margin(parts: dict[str, float]) -> float:

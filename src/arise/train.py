@@ -294,9 +294,8 @@ class Trainer:
         c = self.config
         if c.resume_anchor == 0 and hasattr(self.agent, "stop_anchor"):  # a saved pull turned off on this resume
             self.agent.stop_anchor()
-        saved = payload.get("config")
-        if (memory is not None and getattr(self.agent, "anchor", None) is not None and isinstance(saved, dict)
-                and c.resume_anchor_updates != saved.get("resume_anchor_updates")):
+        if (memory is not None and getattr(self.agent, "anchor", None) is not None  # resume() checked the config
+                and c.resume_anchor_updates != payload["config"].get("resume_anchor_updates")):
             # its end is abrupt, and it felled a policy within 1k updates (docs/results.md): a resume may prolong it
             updates = c.resume_anchor_updates or c.buffer_size
             self.agent.hold_anchor_for(updates)

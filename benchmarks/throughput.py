@@ -14,7 +14,9 @@ env step and the action as timed inside it, beside their bare costs. Needs the b
 
 Cases: ddpg-report (Table 1 on `humanoid`; SB3 has no batch norm and one learning rate, so its nets
 are plain), td3 and sac (their presets on `humanoid-mujoco`), and td3-bf16 / sac-bf16 (the same with
-arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without bfloat16 matrix units).
+arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without bfloat16 matrix units); each
+with `-env-process` appended is the same with arise's `env_process: true` (the env steps in a child process
+on the other core while the update runs; SB3's loop has no such mode).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ from arise.train import Trainer, check_device
 CASES = {"ddpg-report": ("ddpg/report", []), "td3": ("td3/humanoid-mujoco", []),
          "sac": ("sac/humanoid-mujoco", []), "td3-bf16": ("td3/humanoid-mujoco", ["precision=bf16"]),
          "sac-bf16": ("sac/humanoid-mujoco", ["precision=bf16"])}
+# the same with the env stepped in its own process beside the update (env_process; two cores, one torch thread)
+CASES |= {f"{case}-env-process": (preset, [*overrides, "env_process=true"])
+          for case, (preset, overrides) in list(CASES.items())}
 
 
 def bench_config(case: str, steps: int) -> RunConfig:
@@ -58,7 +63,9 @@ class InLoopClock:
         agent, env, memory = trainer.agent, trainer.env, trainer.memory
         # as the bare costs count them: the update with its batch's sampling, the env step with its resets
         agent.update, memory.samples = self.timed("update", agent.update), self.timed("update", memory.samples)
-        env.step, env.reset = self.timed("env", env.step), self.timed("env", env.reset)
+        # with env_process the env's share is what the loop waits for it, not what it takes in its process
+        for name in ("step_async", "step_wait", "reset"):
+            setattr(env, name, self.timed("env", getattr(env, name)))
         agent.act = self.timed("act", agent.act)
 
     def timed(self, part: str, call: Callable[..., Any]) -> Callable[..., Any]:
@@ -77,7 +84,7 @@ class InLoopClock:
 
     def remove(self) -> None:
         for owner in (self.trainer.agent, self.trainer.env, self.trainer.memory):
-            for name in ("update", "act", "step", "reset", "samples"):
+            for name in ("update", "act", "step_async", "step_wait", "reset", "samples"):
                 owner.__dict__.pop(name, None)
 
 
@@ -196,18 +203,18 @@ def main() -> None:
         rows.append((case, config.env, ours, peer, update_ms, env_ms, loop_ms, floor_ms))
         loops.append((case, loop_ms, in_loop, update_ms, env_ms))
         print(f"  {case}: arise {ours:.0f} steps/s, SB3 {peer:.0f} steps/s", flush=True)
-    print(f"\n{'case':12} {'env':16} {'arise sps':>9} {'SB3 sps':>8} {'ratio':>6} {'update ms':>9} {'env ms':>7} "
+    print(f"\n{'case':24} {'env':16} {'arise sps':>9} {'SB3 sps':>8} {'ratio':>6} {'update ms':>9} {'env ms':>7} "
           f"{'loop ms':>8} {'loop/(update+env)':>18} {'floor ms':>8} {'update/floor':>12} {'best ratio':>10}")
     for case, env, ours, peer, update_ms, env_ms, loop_ms, floor_ms in rows:
-        print(f"{case:12} {env:16} {ours:9.0f} {peer:8.0f} {ours / peer:5.2f}x {update_ms:9.2f} {env_ms:7.2f} "
+        print(f"{case:24} {env:16} {ours:9.0f} {peer:8.0f} {ours / peer:5.2f}x {update_ms:9.2f} {env_ms:7.2f} "
               f"{loop_ms:8.2f} {loop_ms / (update_ms + env_ms):17.2f}x {floor_ms:8.2f} {update_ms / floor_ms:11.1f}x "
               f"{1e3 / peer / (floor_ms + env_ms):9.1f}x")
     print("targets: ratio >= 2.5x; loop within 15% of update + env (<= 1.15x). One torch thread each.")
-    print(f"\ninside the loop (ms per step; bare costs in brackets)\n{'case':12} {'update':>14} {'env step':>14} "
+    print(f"\ninside the loop (ms per step; bare costs in brackets)\n{'case':24} {'update':>14} {'env step':>14} "
           f"{'act':>7} {'the rest':>8} {'loop':>7}")
     for case, loop_ms, part, update_ms, env_ms in loops:
         rest = loop_ms - part["update"] - part["env"] - part["act"]
-        print(f"{case:12} {part['update']:6.2f} ({update_ms:5.2f}) {part['env']:6.2f} ({env_ms:5.2f}) "
+        print(f"{case:24} {part['update']:6.2f} ({update_ms:5.2f}) {part['env']:6.2f} ({env_ms:5.2f}) "
               f"{part['act']:7.2f} {rest:8.2f} {loop_ms:7.2f}")
 
 

@@ -217,7 +217,7 @@ def test_a_simulator_that_never_resets_finite_stops_with_its_name(tmp_path) -> N
 def test_a_first_reset_that_is_not_finite_is_logged_in_the_first_row(tmp_path) -> None:
     trainer = Trainer(validate({**TINY, "env": RESET_IDS[2], "max_nonfinite": 100, "reset": False, "epochs": 1}),
                       tmp_path / "run")
-    trainer.env.set_wrapper_attr("resets", 1)  # the wrapper counts resets: the very first one is the bad one
+    trainer.env.env.set_wrapper_attr("resets", 1)  # the wrapper counts resets: the very first one is the bad one
     trainer.run()
     assert read_csv(tmp_path / "run" / "metrics.csv")["rollout/nonfinite"] == [1]
 

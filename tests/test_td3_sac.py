@@ -146,9 +146,10 @@ def test_updates_read_the_discounts_of_n_step_batches(algorithm: str) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algorithm", ["td3", "sac"])
-def test_n_step_returns_solve_pendulum_within_8k_steps(tmp_path, algorithm: str) -> None:
-    config = load(f"{algorithm}/pendulum", ["plot=none", "seed=0", "n_step=3", "epochs=40"])
+@pytest.mark.parametrize(("algorithm", "env_process"), [("td3", False), ("sac", True)])  # SAC acting one update behind
+def test_n_step_returns_solve_pendulum_within_8k_steps(tmp_path, algorithm: str, env_process: bool) -> None:
+    config = load(f"{algorithm}/pendulum", ["plot=none", "seed=0", "n_step=3", "epochs=40",
+                                            f"env_process={str(env_process).lower()}"])
     result = train(config, tmp_path, algorithm)
     solved_at = next((step for step, e in result.evaluations if e.mean >= -200.0), None)
     assert solved_at is not None and solved_at <= 8_000, [round(e.mean) for _, e in result.evaluations]

@@ -161,6 +161,10 @@ class RunConfig(BaseModel):
                                        "held (docs/results.md). 0: only critic_conservatism's.")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
     threads: int = Field(0, ge=0, description="Torch CPU threads (0: torch's default).")
+    env_process: bool = Field(False, description="Step the training env in a child process while the learner "
+                              "updates, so that on two cores the simulator's step hides behind the update; "
+                              "each action then comes from the policy one update behind (the last step of an "
+                              "epoch waits for its update). Evaluations stay in this process.")
     precision: Literal["fp32", "bf16"] = Field(
         "fp32", description="bf16 (td3, sac): hidden layers multiply in bfloat16 during updates (AMX / AVX-512 "
         "BF16 CPUs: ~3x faster matrix products); weights, optimiser, output layers, losses and acting stay "

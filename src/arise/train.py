@@ -42,6 +42,7 @@ from arise.log import (
 )
 from arise.policy import policy_payload
 from arise.runtime import configure, ram_bytes
+from arise.training_env import training_env
 
 # Called after every evaluation with (env step, result): sweeps report to Ray Tune, `arise tune` to Optuna
 # (which may stop the run by raising).
@@ -59,7 +60,7 @@ RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_epis
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
 RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights", "training_episode_limit", "actor_learning_rate",
-                      "critic_learning_rate", "lr_decay_milestones", "lr_decay_factor"}
+                      "critic_learning_rate", "lr_decay_milestones", "lr_decay_factor", "env_process"}
 RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
 DAMAGED_CHECKPOINT_FIX = "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run"
 
@@ -168,7 +169,7 @@ class Trainer:
         self.device = check_device(config)
         configure(config.threads)
         seed_everything(config.seed)
-        self.env = make_env(config.env)
+        self.env = training_env(config.env, in_child=config.env_process)
         self.obs_dim, self.act_dim = space_dims(self.env)
         self.agent = make_algorithm(config.model_copy(update={"device": self.device}), self.obs_dim,
                                     self.act_dim, config.seed)
@@ -185,7 +186,7 @@ class Trainer:
         self.best = BestChoice(config.eval_episodes, config.best_check_episodes, config.seed)
         self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
         self.critic_losses: deque[float] = deque(maxlen=CRITIC_LOSS_WINDOW)  # critic_loss_limit's window
-        self.tracker = EpisodeTracker(make_probe(self.env))
+        self.tracker = EpisodeTracker(self.env.probe)
         self.reward_shaping = reward_shaping(config, self.tracker.probe)
         self.guard = NonFiniteGuard()
         self.nonfinite_logged = 0  # of guard.count, in rows already logged (a first reset's count goes in epoch 0's)
@@ -409,7 +410,7 @@ class Trainer:
         if resumed:  # replay the reset that began the checkpoint's episode
             self.memory.mark_episode_end()  # with reset: false the memory may end inside that episode
             rng_state, seed, *done = self.episode_start  # checkpoints before the flag: a reset done
-            self.env.unwrapped.np_random.bit_generator.state = rng_state
+            self.env.rng_state = rng_state
             self._begin_episode(start_epoch, seed=seed, observe=not (done[0] if done else True))
         else:
             self._begin_episode(start_epoch, seed=c.seed)
@@ -422,6 +423,7 @@ class Trainer:
             losses: dict[str, float] = {}
             updates = 0
             finished: list[dict[str, float]] = []
+            owed = False  # with env_process, the update due for the last step, run while the next one is stepped
             # the first epoch of a resume is shorter where its checkpoint fell inside it (the non-finite stop)
             epoch_steps = c.steps - (self.step - epoch * c.steps) if epoch == start_epoch else c.steps
             for _ in range(epoch_steps):
@@ -431,7 +433,11 @@ class Trainer:
                     action = self.agent.act(self.obs, explore=True)
                     if not np.isfinite(action).all():
                         self._diverged("its policy returned a non-finite action")
-                next_obs, reward, terminated, truncated, info = self.env.step(action)
+                self.env.step_async(action)
+                if owed:
+                    self._update(losses)
+                    updates, owed = updates + 1, False
+                next_obs, reward, terminated, truncated, info = self.env.step_wait()
                 self.step += 1
                 if (field := self.guard.check(next_obs, reward)) is not None:
                     self.memory.mark_episode_end()  # before _on_nonfinite: it may save the memory
@@ -451,17 +457,18 @@ class Trainer:
                 self.episode_length += 1
                 self.tracker.step(info)
                 if self.step >= c.warm_up and len(self.memory) >= self.min_memory:
-                    batch = self.memory.samples(c.batch_size)
-                    for key, value in self.agent.update(batch).items():
-                        losses[key] = losses.get(key, 0.0) + value
-                    if batch.indices is not None:  # prioritised replay: new priorities from the TD errors
-                        self.memory.update_priorities(batch.indices, self.agent.td_errors)
-                    updates += 1
+                    owed = c.env_process
+                    if not owed:
+                        self._update(losses)
+                        updates += 1
                 if terminated or truncated:
                     finished.append(self._end_episode(bool(terminated)))
                     self._begin_episode(epoch)
                 else:
                     self.obs = next_obs
+            if owed:  # the epoch's last step: its update comes before the epoch's row and checkpoint
+                self._update(losses)
+                updates += 1
             reset_due = c.reset and self.episode_length > 0  # the report's episodes end with the epoch
             if reset_due:
                 finished.append(self._end_episode(terminated=False))
@@ -506,13 +513,21 @@ class Trainer:
                 self._begin_episode(epoch + 1)
         progress.close()
 
+    def _update(self, losses: dict[str, float]) -> None:
+        """One update from a sampled batch; its losses are added to `losses`."""
+        batch = self.memory.samples(self.config.batch_size)
+        for key, value in self.agent.update(batch).items():
+            losses[key] = losses.get(key, 0.0) + value
+        if batch.indices is not None:  # prioritised replay: new priorities from the TD errors
+            self.memory.update_priorities(batch.indices, self.agent.td_errors)
+
     def _begin_episode(self, epoch: int, seed: int | None = None, observe: bool = True) -> None:
         while True:
             # Remembered so that a resumed run can replay this very reset (with reset: true checkpoints fall
             # between episodes; with reset: false the resumed run plays the checkpoint's episode again); the
             # flag says it was done, its observation counted: a resume replays it without counting it again.
             self._mark_episode_start(seed, done=True)
-            self.obs, _ = self.env.reset(seed=seed)
+            self.obs = self.env.reset(seed=seed)
             if (field := self.guard.check(self.obs, 0.0)) is None:
                 break
             seed, observe = None, True  # the next reset is a new one, whatever the caller said of this one
@@ -528,7 +543,7 @@ class Trainer:
     def _mark_episode_start(self, seed: int | None, done: bool) -> None:
         """What a checkpoint keeps of the current episode's reset: the env's generator before it, its
         seed, and whether it was done (its observation counted)."""
-        self.episode_start = (self.env.unwrapped.np_random.bit_generator.state, seed, done)
+        self.episode_start = (self.env.rng_state, seed, done)
 
     def _end_episode(self, terminated: bool) -> dict[str, float]:
         self.episodes += 1

@@ -1,0 +1,194 @@
+"""The training loop's simulator: in this process, or in a child process beside the learner.
+
+In a child (`env_process: true`) the loop hands the simulator its action, runs the update it owes the
+previous step while the child steps, then collects the result: on two cores the env's step hides behind
+the update. The body's pose and reward components are read in the child, next to the simulator's state,
+and replayed to the parent's EpisodeTracker through a `ReplayedProbe`.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from arise.bodies import BodyProbe, Pose, make_probe
+from arise.envs import make_env
+from arise.errors import SimulatorError
+
+StepResult = tuple[np.ndarray, float, bool, bool, dict[str, Any]]
+
+
+class InProcessEnv:
+    """The simulator in this process: `step_async` only keeps the action, `step_wait` steps."""
+
+    def __init__(self, name: str) -> None:
+        self.env = make_env(name)
+        self.observation_space, self.action_space = self.env.observation_space, self.env.action_space
+        self.probe: BodyProbe | None = make_probe(self.env)
+        self._action: np.ndarray | None = None
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        return self.env.reset(seed=seed)[0]
+
+    def step_async(self, action: np.ndarray) -> None:
+        self._action = action
+
+    def step_wait(self) -> StepResult:
+        return self.env.step(self._action)
+
+    @property
+    def rng_state(self) -> dict[str, Any]:
+        """The state of the generator that draws the env's resets."""
+        return self.env.unwrapped.np_random.bit_generator.state
+
+    @rng_state.setter
+    def rng_state(self, state: dict[str, Any]) -> None:
+        self.env.unwrapped.np_random.bit_generator.state = state
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class ReplayedProbe:
+    """A BodyProbe that returns what the child's probe read after the latest step or reset."""
+
+    def __init__(self, component_names: tuple[str, ...]) -> None:
+        self.component_names = component_names
+        self.dt = float("nan")  # PyBullet knows its step's length only after the first reset
+        self.last_pose = Pose(0.0, 0.0, 0.0)
+        self.last_components: tuple[float, ...] = ()
+
+    def pose(self) -> Pose:
+        return self.last_pose
+
+    def components(self, info: dict[str, Any]) -> tuple[float, ...]:
+        return self.last_components
+
+
+def _serve(conn: Connection, name: str) -> None:
+    """The child's loop: one reply per command, ("ok", result) or ("error", exception)."""
+    try:
+        env = make_env(name)
+        probe = make_probe(env)
+    except Exception as error:  # the parent raises it
+        conn.send(("error", error))
+        return
+    names = None if probe is None else probe.component_names
+    conn.send(("ok", (env.observation_space, env.action_space, names)))
+    while True:
+        try:
+            command, argument = conn.recv()
+        except EOFError:  # the parent is gone
+            break
+        try:
+            if command == "step":
+                obs, reward, terminated, truncated, info = env.step(argument)
+                reading = None if probe is None else (probe.pose(), probe.components(info))
+                reply: Any = (obs, float(reward), bool(terminated), bool(truncated), info, reading)
+            elif command == "reset":
+                obs, _ = env.reset(seed=argument)
+                reply = (obs, None if probe is None else (probe.pose(), probe.dt))
+            elif command == "get_rng":
+                reply = env.unwrapped.np_random.bit_generator.state
+            elif command == "set_rng":
+                env.unwrapped.np_random.bit_generator.state = argument
+                reply = None
+            else:  # "close"
+                break
+        except Exception as error:  # the parent raises it
+            conn.send(("error", error))
+            continue
+        conn.send(("ok", reply))
+    env.close()
+    conn.close()
+
+
+class EnvProcess:
+    """The simulator in a child Python process; same interface as InProcessEnv, but `step_async` starts
+    the step and returns at once. A fresh interpreter (`python -m arise.training_env`), not
+    multiprocessing's spawn, which would run the parent's main script again in the child."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        ours, theirs = socket.socketpair()
+        with theirs:
+            self._process = subprocess.Popen([sys.executable, "-m", "arise.training_env", str(theirs.fileno()), name],
+                                             pass_fds=(theirs.fileno(),))
+        self._conn = Connection(ours.detach())
+        self.observation_space, self.action_space, names = self._receive()
+        self._replayed = None if names is None else ReplayedProbe(names)
+        self.probe: BodyProbe | None = self._replayed
+
+    def _call(self, command: str, argument: Any = None) -> Any:
+        self._send(command, argument)
+        return self._receive()
+
+    def _send(self, command: str, argument: Any) -> None:
+        try:
+            self._conn.send((command, argument))
+        except (BrokenPipeError, ConnectionResetError, OSError):
+            self._died()
+
+    def _receive(self) -> Any:
+        try:
+            status, payload = self._conn.recv()
+        except (EOFError, ConnectionResetError, OSError):
+            self._died()
+        if status == "error":
+            raise payload
+        return payload
+
+    def _died(self) -> None:
+        try:
+            code = self._process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            code = None
+        raise SimulatorError(f"the process stepping {self.name} died (exit code {code}); resume "
+                             "the run from its last checkpoint, or train with --set env_process=false")
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        obs, reading = self._call("reset", seed)
+        if self._replayed is not None:
+            self._replayed.last_pose, self._replayed.dt = reading
+        return obs
+
+    def step_async(self, action: np.ndarray) -> None:
+        self._send("step", action)
+
+    def step_wait(self) -> StepResult:
+        obs, reward, terminated, truncated, info, reading = self._receive()
+        if self._replayed is not None:
+            self._replayed.last_pose, self._replayed.last_components = reading
+        return obs, reward, terminated, truncated, info
+
+    @property
+    def rng_state(self) -> dict[str, Any]:
+        return self._call("get_rng")
+
+    @rng_state.setter
+    def rng_state(self, state: dict[str, Any]) -> None:
+        self._call("set_rng", state)
+
+    def close(self) -> None:
+        if self._process.poll() is None:
+            try:
+                self._conn.send(("close", None))
+                self._process.wait(timeout=10)
+            except (OSError, subprocess.TimeoutExpired):
+                self._process.kill()
+                self._process.wait()
+        self._conn.close()
+
+
+def training_env(name: str, in_child: bool) -> InProcessEnv | EnvProcess:
+    return EnvProcess(name) if in_child else InProcessEnv(name)
+
+
+
+if __name__ == "__main__":  # the child: python -m arise.training_env FD NAME
+    _serve(Connection(int(sys.argv[1])), sys.argv[2])

@@ -1,0 +1,70 @@
+"""The training env in a child process (env_process): the same simulator, steps and body readings as in
+this process, resumable bit for bit, and a clear stop when the child dies."""
+
+import numpy as np
+import pytest
+
+from arise.config import validate
+from arise.errors import SimulatorError
+from arise.log import read_csv
+from arise.train import Trainer, resume, train
+from arise.training_env import EnvProcess, InProcessEnv
+
+from .test_resume import BASE
+
+
+@pytest.mark.parametrize("name", ["humanoid", "inverted-pendulum"])  # PyBullet's probe reads the robot, MuJoCo's info
+def test_a_child_process_steps_and_reads_the_body_as_this_process_does(name: str) -> None:
+    child, here = EnvProcess(name), InProcessEnv(name)
+    try:
+        assert child.observation_space == here.observation_space and child.action_space == here.action_space
+        np.testing.assert_array_equal(child.reset(seed=5), here.reset(seed=5))
+        here_pose = here.probe.pose()
+        assert child.probe.pose() == here_pose and child.probe.dt == here.probe.dt
+        actions = np.random.default_rng(0).uniform(-1, 1, (150, *here.action_space.shape)).astype(np.float32)
+        resets = 0
+        for action in actions:
+            child.step_async(action)
+            here.step_async(action)
+            (child_obs, *child_rest), (here_obs, *here_rest) = child.step_wait(), here.step_wait()
+            np.testing.assert_array_equal(child_obs, here_obs)
+            assert child_rest[:3] == here_rest[:3]  # reward, terminated, truncated
+            assert child.probe.pose() == here.probe.pose()
+            assert child.probe.components({}) == here.probe.components(here_rest[3])
+            if here_rest[1] or here_rest[2]:
+                state = here.rng_state
+                assert child.rng_state == state
+                np.testing.assert_array_equal(child.reset(), here.reset())
+                resets += 1
+        child.rng_state = state = here.rng_state  # a resume sets the generator that draws the resets
+        np.testing.assert_array_equal(child.reset(), here.reset())
+        assert child.rng_state == here.rng_state != state
+    finally:
+        child.close()
+        here.close()
+    assert resets or name == "inverted-pendulum"  # random actions fell the humanoid: resets were compared
+
+
+def test_a_run_stepping_its_env_in_a_child_resumes_bit_for_bit(tmp_path) -> None:
+    values = {**BASE, "env_process": True}
+    whole = train(validate({**values, "epochs": 6}), tmp_path, "whole")
+    train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
+    resumed = resume(tmp_path / "split", ["epochs=6"])
+    assert [r["train/critic_loss"] for r in resumed.history] == [r["train/critic_loss"] for r in whole.history[3:]]
+    assert read_csv(tmp_path / "split" / "episodes.csv") == read_csv(tmp_path / "whole" / "episodes.csv")
+    # its actions come from the policy one update behind: the same run in one process learns otherwise
+    here = train(validate({**BASE, "epochs": 6}), tmp_path, "here")
+    assert [r["rollout/epoch_reward"] for r in here.history[:1]] == [r["rollout/epoch_reward"]
+                                                                     for r in whole.history[:1]]  # random warm-up
+    assert here.history[-1]["train/critic_loss"] != whole.history[-1]["train/critic_loss"]
+
+
+def test_a_child_that_dies_stops_the_run_with_its_checkpoint_kept(tmp_path) -> None:
+    config = validate({**BASE, "env_process": True, "epochs": 6, "eval_interval": 2, "checkpoint_interval": 2})
+    trainer = Trainer(config, tmp_path / "died")
+    trainer.on_evaluation = lambda step, result: trainer.env._process.kill()  # as a simulator's crash would
+    with pytest.raises(SimulatorError, match=r"the process stepping pendulum died \(exit code -9\); resume the run"):
+        trainer.run()
+    assert read_csv(tmp_path / "died" / "metrics.csv")["step"] == [100, 200]  # the rows up to the checkpoint
+    resumed = resume(tmp_path / "died", ["epochs=4"])
+    assert resumed.history[-1]["step"] == 400

@@ -1,11 +1,14 @@
 """The training env in a child process (env_process): the same simulator, steps and body readings as in
 this process, resumable bit for bit, and a clear stop when the child dies."""
 
+import os
+import signal
+
 import numpy as np
 import pytest
 
 from arise.config import validate
-from arise.errors import SimulatorError
+from arise.errors import EnvError, SimulatorError
 from arise.log import read_csv
 from arise.train import Trainer, resume, train
 from arise.training_env import EnvProcess, InProcessEnv
@@ -68,3 +71,20 @@ def test_a_child_that_dies_stops_the_run_with_its_checkpoint_kept(tmp_path) -> N
     assert read_csv(tmp_path / "died" / "metrics.csv")["step"] == [100, 200]  # the rows up to the checkpoint
     resumed = resume(tmp_path / "died", ["epochs=4"])
     assert resumed.history[-1]["step"] == 400
+
+
+def test_a_child_that_cannot_build_its_env_raises_the_same_error_here() -> None:
+    with pytest.raises(EnvError, match=r"unknown environment 'pendulm'; did you mean 'pendulum'"):
+        EnvProcess("pendulm")
+
+
+def test_ctrl_c_leaves_the_child_to_its_parent() -> None:
+    child = EnvProcess("pendulum")  # Ctrl-C signals the whole group: the parent stops the run, then closes it
+    try:
+        child.reset(seed=0)
+        os.kill(child._process.pid, signal.SIGINT)
+        child.step_async(np.zeros(1, np.float32))
+        assert child.step_wait()[0].shape == (3,)
+    finally:
+        child.close()
+    assert child._process.returncode == 0

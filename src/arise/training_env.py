@@ -8,6 +8,7 @@ and replayed to the parent's EpisodeTracker through a `ReplayedProbe`.
 
 from __future__ import annotations
 
+import signal
 import socket
 import subprocess
 import sys
@@ -70,13 +71,22 @@ class ReplayedProbe:
         return self.last_components
 
 
+def _send_error(conn: Connection, error: Exception) -> None:
+    """("error", exception) for the parent to raise; its text where the exception cannot be pickled."""
+    try:
+        conn.send(("error", error))
+    except Exception:
+        conn.send(("error", RuntimeError(f"{type(error).__name__}: {error}")))
+
+
 def _serve(conn: Connection, name: str) -> None:
     """The child's loop: one reply per command, ("ok", result) or ("error", exception)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops, then closes us
     try:
         env = make_env(name)
         probe = make_probe(env)
     except Exception as error:  # the parent raises it
-        conn.send(("error", error))
+        _send_error(conn, error)
         return
     names = None if probe is None else probe.component_names
     conn.send(("ok", (env.observation_space, env.action_space, names)))
@@ -101,7 +111,7 @@ def _serve(conn: Connection, name: str) -> None:
             else:  # "close"
                 break
         except Exception as error:  # the parent raises it
-            conn.send(("error", error))
+            _send_error(conn, error)
             continue
         conn.send(("ok", reply))
     env.close()
@@ -120,7 +130,11 @@ class EnvProcess:
             self._process = subprocess.Popen([sys.executable, "-m", "arise.training_env", str(theirs.fileno()), name],
                                              pass_fds=(theirs.fileno(),))
         self._conn = Connection(ours.detach())
-        self.observation_space, self.action_space, names = self._receive()
+        try:
+            self.observation_space, self.action_space, names = self._receive()
+        except BaseException:
+            self.close()
+            raise
         self._replayed = None if names is None else ReplayedProbe(names)
         self.probe: BodyProbe | None = self._replayed
 

@@ -127,3 +127,18 @@ def test_update_tensors_share_the_batch_memory_and_keep_missing_arrays_none() ->
     tensors.rewards[0] = -1.0  # no copy on the CPU: the update reads the memory's batch itself
     assert n_step_batch.rewards[0] == -1.0
     assert as_tensors(episode_buffer(n_step=1).gather(np.arange(9)), torch.device("cpu")).discounts is None
+
+
+def test_reweigh_changes_the_rewards_whose_components_are_kept() -> None:
+    buffer = ReplayBuffer(capacity=10, obs_dim=3, act_dim=2, seed=0, components=2)
+    for i in range(4):
+        buffer.remember(np.zeros(3), np.zeros(2), 1.0, np.zeros(3), False, components=(i, 10.0))
+    assert buffer.reweigh(np.array([1.0, -0.1])) == 4
+    np.testing.assert_allclose(buffer.rewards[:4], [0.0, 1.0, 2.0, 3.0])
+    # a memory saved before components were kept: its rewards stay as they were, new ones take part
+    old = {key: value for key, value in buffer.state_dict().items() if key != "components"}
+    reloaded = ReplayBuffer(capacity=10, obs_dim=3, act_dim=2, seed=0, components=2)
+    reloaded.load_state_dict(old)
+    reloaded.remember(np.zeros(3), np.zeros(2), 1.0, np.zeros(3), False, components=(1.0, 0.0))
+    assert reloaded.reweigh(np.array([2.0, 0.0])) == 1
+    np.testing.assert_allclose(reloaded.rewards[:5], [0.0, 1.0, 2.0, 3.0, 3.0])

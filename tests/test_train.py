@@ -79,14 +79,25 @@ def test_reward_weights_reweigh_the_stored_components_not_the_logged_return(tmp_
     assert stored == pytest.approx(0.1 * (logged + 2 * progress - 0.5 * alive), rel=1e-4)
 
 
-def test_a_resume_may_change_reward_weights(tmp_path) -> None:
+def test_a_resume_that_changes_reward_weights_weighs_the_memorys_rewards_anew(tmp_path, capsys) -> None:
+    from arise import checkpoint
     from arise.train import resume
 
-    train(validate({**TINY, "env": "humanoid", "epochs": 1, "warm_up": 100, "reward_weights": {"progress": 3}}),
-          tmp_path, "r")
-    resumed = resume(tmp_path / "r", ["epochs=2", 'reward_weights={"progress": 1.5}'])  # not refused
+    def stored(run_dir) -> tuple[np.ndarray, np.ndarray]:  # rewards, and the components of each (alive, progress...)
+        memory = checkpoint.load(run_dir, checkpoint.MEMORY)["memory"]
+        return memory["rewards"].numpy(), memory["components"].numpy()
+
+    train(validate({**TINY, "env": "humanoid", "epochs": 1, "warm_up": 100, "reward_multiply": 0.1,
+                    "save_buffer": True, "reward_weights": {"progress": 3}}), tmp_path, "r")
+    rewards, components = stored(tmp_path / "r")
+    np.testing.assert_allclose(rewards, 0.1 * components @ [1, 3, 1, 1, 1], rtol=1e-5, atol=1e-6)
+    resumed = resume(tmp_path / "r", ["epochs=2", 'reward_weights={"progress": 1.5, "alive": 0.5}'])  # not refused
     assert resumed.history[-1]["step"] == 200
-    assert read_json(tmp_path / "r" / "config.json")["reward_weights"] == {"progress": 1.5}
+    assert read_json(tmp_path / "r" / "config.json")["reward_weights"] == {"progress": 1.5, "alive": 0.5}
+    assert "the replay memory's 100 stored rewards take the new weights" in capsys.readouterr().out
+    rewards, components = stored(tmp_path / "r")  # the 100 stored before the resume too, not only the new ones
+    assert len(rewards) == 200 and abs(components[:, 1]).sum() > 0.1
+    np.testing.assert_allclose(rewards, 0.1 * components @ [0.5, 1.5, 1, 1, 1], rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize(("env", "hint"), [("humanoid", "its components: alive, progress"),

@@ -56,18 +56,18 @@ def as_tensors(batch: Batch, device: torch.device) -> TensorBatch:
     return TensorBatch(*(tensor(x) for x in batch[:5]), tensor(batch.weights), tensor(batch.discounts))
 
 
-def memory_bytes(capacity: int, obs_dim: int, act_dim: int, prioritized: bool) -> int:
+def memory_bytes(capacity: int, obs_dim: int, act_dim: int, prioritized: bool, components: int = 0) -> int:
     """What a full replay memory of `capacity` transitions holds: float32 obs, next obs, action,
-    reward and two flags per transition, and with prioritised replay a float64 sum tree of twice
-    the next power of two leaves."""
-    per_transition = 4 * (2 * obs_dim + act_dim + 3)
+    reward, two flags and the reward's components per transition, and with prioritised replay a
+    float64 sum tree of twice the next power of two leaves."""
+    per_transition = 4 * (2 * obs_dim + act_dim + 3 + components)
     tree = 16 * (1 << max(capacity - 1, 0).bit_length()) if prioritized else 0
     return capacity * per_transition + tree
 
 
 class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int, n_step: int = 1,
-                 gamma: float = 0.99) -> None:
+                 gamma: float = 0.99, components: int = 0) -> None:
         self.capacity, self.n_step, self.gamma = capacity, n_step, gamma
         self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.actions = np.zeros((capacity, act_dim), dtype=np.float32)
@@ -75,6 +75,9 @@ class ReplayBuffer:
         self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.terminated = np.zeros(capacity, dtype=np.float32)
         self.truncated = np.zeros(capacity, dtype=np.float32)
+        # each step's reward components (bodies.BodyProbe), so that a resume that changes reward_weights
+        # weighs the stored rewards anew (reweigh); NaN where a memory saved without them was loaded
+        self.components = np.zeros((capacity, components), dtype=np.float32)
         self.rng = np.random.default_rng(seed)
         self.position = 0  # next slot to write
         self.size = 0
@@ -84,9 +87,10 @@ class ReplayBuffer:
 
     def remember(self, state: np.ndarray, action: np.ndarray, reward: float, next_state: np.ndarray,
                  terminated: bool, truncated: bool = False, state_range: float | None = None,
-                 action_range: float | None = None) -> None:
+                 action_range: float | None = None, components: tuple[float, ...] = ()) -> None:
         """Store one transition, overwriting the oldest once full (the report's `remember`)."""
         i = self.position
+        self.components[i] = components
         self.obs[i] = range_normalize(state, state_range)
         self.actions[i] = range_normalize(action, action_range)
         self.rewards[i] = reward
@@ -136,11 +140,18 @@ class ReplayBuffer:
 
     ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
 
+    def reweigh(self, change: np.ndarray) -> int:
+        """Add `change` . components to every stored reward whose components are known; returns how many."""
+        known = np.flatnonzero(~np.isnan(self.components[: self.size]).any(axis=1))
+        self.rewards[known] += self.components[known] @ change
+        return len(known)
+
     def state_dict(self) -> dict[str, Any]:
         """Tensors (not numpy arrays) so that checkpoints load with torch's weights_only=True. They are
         views of the memory (a 1M-transition copy costs seconds): save them before it changes."""
         n = self.size
-        state: dict[str, Any] = {name: torch.from_numpy(getattr(self, name)[:n]) for name in self.ARRAYS}
+        state: dict[str, Any] = {name: torch.from_numpy(getattr(self, name)[:n]) for name in (*self.ARRAYS,
+                                                                                               "components")}
         return {**state, "position": self.position, "size": n, "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -149,6 +160,8 @@ class ReplayBuffer:
             raise ValueError(f"saved memory holds {n} transitions, more than capacity {self.capacity}")
         for name in self.ARRAYS:
             getattr(self, name)[:n] = np.asarray(state[name])
+        # memories saved before components were kept: unknown, so a change of reward_weights leaves them be
+        self.components[:n] = np.asarray(state["components"]) if "components" in state else np.nan
         self.position, self.size = state["position"] % self.capacity, n
         self.rng.bit_generator.state = state["rng"]
 
@@ -201,8 +214,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     importance weights w_i = (N P(i))^-beta / max_j w_j, new transitions at the highest priority."""
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int, alpha: float, epsilon: float,
-                 n_step: int = 1, gamma: float = 0.99) -> None:
-        super().__init__(capacity, obs_dim, act_dim, seed, n_step, gamma)
+                 n_step: int = 1, gamma: float = 0.99, components: int = 0) -> None:
+        super().__init__(capacity, obs_dim, act_dim, seed, n_step, gamma, components)
         self.alpha, self.epsilon = alpha, epsilon
         self.tree = SumTree(capacity)
         self.max_priority = 1.0
@@ -210,9 +223,10 @@ class PrioritizedReplayBuffer(ReplayBuffer):
 
     def remember(self, state: np.ndarray, action: np.ndarray, reward: float, next_state: np.ndarray,
                  terminated: bool, truncated: bool = False, state_range: float | None = None,
-                 action_range: float | None = None) -> None:
+                 action_range: float | None = None, components: tuple[float, ...] = ()) -> None:
         index = self.position
-        super().remember(state, action, reward, next_state, terminated, truncated, state_range, action_range)
+        super().remember(state, action, reward, next_state, terminated, truncated, state_range, action_range,
+                         components)
         self.tree.set_one(index, self.max_priority)
 
     def samples(self, batch_size: int) -> Batch:

@@ -64,7 +64,8 @@ class RunConfig(BaseModel):
         {}, description="Training-only weights of the body's reward components (the names its "
         "episodes.csv logs as reward_NAME, e.g. {\"progress\": 2} on humanoid): the stored reward becomes the env's "
         "plus (weight - 1) x that component; unnamed components keep weight 1. Evaluations and logged returns "
-        "stay the env's own.")
+        "stay the env's own. A resume may change them: the replay memory keeps each step's components, so its "
+        "stored rewards take the new weights too.")
     training_episode_limit: int = Field(
         0, ge=0, description="Training episodes end after this many steps (a time limit: their values are "
         "bootstrapped, not counted as falls); 0: the env's own limit. More starts per step, for a policy whose "

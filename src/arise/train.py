@@ -65,8 +65,8 @@ RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
 DAMAGED_CHECKPOINT_FIX = "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run"
 
 
-def reward_shaping(config: RunConfig, probe: BodyProbe | None) -> Callable[[dict[str, Any]], float] | None:
-    """What reward_weights add to a step's env reward, from the step's info; None when they are unset."""
+def reward_weight_changes(config: RunConfig, probe: BodyProbe | None) -> np.ndarray | None:
+    """What reward_weights add to a step's env reward per reward component (weight - 1); None when unset."""
     if not config.reward_weights:
         return None
     names = probe.component_names if probe is not None else ()
@@ -74,8 +74,11 @@ def reward_shaping(config: RunConfig, probe: BodyProbe | None) -> Callable[[dict
         known = f"its components: {', '.join(names)}" if names else "it reports no reward components"
         raise ConfigError(f"reward_weights names {', '.join(unknown)}, not a reward component of {config.env} "
                           f"({known}): use those names")
-    extra = np.array([config.reward_weights.get(name, 1.0) - 1.0 for name in names])
-    return lambda info: float(extra @ np.asarray(probe.components(info)))
+    return weights_minus_one(config.reward_weights, names)
+
+
+def weights_minus_one(weights: dict[str, float], names: tuple[str, ...]) -> np.ndarray:
+    return np.array([weights.get(name, 1.0) - 1.0 for name in names])
 
 
 @dataclass
@@ -187,7 +190,7 @@ class Trainer:
         self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
         self.critic_losses: deque[float] = deque(maxlen=CRITIC_LOSS_WINDOW)  # critic_loss_limit's window
         self.tracker = EpisodeTracker(self.env.probe)
-        self.reward_shaping = reward_shaping(config, self.tracker.probe)
+        self.reward_changes = reward_weight_changes(config, self.tracker.probe)
         self.guard = NonFiniteGuard()
         self.nonfinite_logged = 0  # of guard.count, in rows already logged (a first reset's count goes in epoch 0's)
         self.started, self.elapsed_before = time.perf_counter(), 0.0
@@ -197,17 +200,20 @@ class Trainer:
         # numpy reserves the arrays lazily: one bigger than the machine would be killed once it filled up
         # the arrays hold buffer_size transitions, but a run shorter than that only ever touches its steps'
         used = min(c.buffer_size, c.total_steps)
-        needed, machine = memory_bytes(used, self.obs_dim, self.act_dim, c.prioritized_replay), ram_bytes()
+        components = len(self.env.probe.component_names) if self.env.probe is not None else 0
+        needed = memory_bytes(used, self.obs_dim, self.act_dim, c.prioritized_replay, components)
+        machine = ram_bytes()
         if needed > machine:
             raise ConfigError(f"buffer_size {c.buffer_size} needs {needed / 1e9:.1f} GB of replay memory for "
                               f"{c.env}, more than this machine's {machine / 1e9:.1f} GB: lower buffer_size")
         try:
             if c.prioritized_replay:
                 return PrioritizedReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim, c.seed + 2, c.per_alpha,
-                                               c.per_epsilon, **returns)
-            return ReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim, seed=c.seed + 2, **returns)
+                                               c.per_epsilon, components=components, **returns)
+            return ReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim, seed=c.seed + 2, components=components,
+                                **returns)
         except MemoryError:  # even reserved lazily, the arrays' address space must exist
-            full = memory_bytes(c.buffer_size, self.obs_dim, self.act_dim, c.prioritized_replay)
+            full = memory_bytes(c.buffer_size, self.obs_dim, self.act_dim, c.prioritized_replay, components)
             raise ConfigError(f"buffer_size {c.buffer_size} ({full / 1e9:.1f} GB of replay memory for {c.env}) cannot "
                               "be reserved on this machine: lower buffer_size") from None
 
@@ -291,6 +297,8 @@ class Trainer:
                 self.memory, memory = self._new_memory(), None  # none of a half-loaded one
         if memory is not None:  # the same critics on the same memory: their recent losses still hold
             self.critic_losses.extend(progress.get("critic_losses", []))
+            if (self.config.reward_weights or {}) != (payload["config"].get("reward_weights") or {}):
+                self._reweigh_memory(payload["config"].get("reward_weights") or {})
         self._rescore_best()
         c = self.config
         if c.resume_anchor == 0 and hasattr(self.agent, "stop_anchor"):  # a saved pull turned off on this resume
@@ -310,6 +318,16 @@ class Trainer:
                 self.agent.start_anchor(updates)
                 print(f"the policy is held near a trailing copy of itself for {updates} updates (resume_anchor)")
         return int(payload["epoch"])
+
+    def _reweigh_memory(self, saved_weights: dict[str, float]) -> None:
+        """A resume that changes reward_weights: the stored rewards take the new weights too, not only those
+        stored from now on (else a 1M memory would mix the two for 1M steps)."""
+        names = self.tracker.probe.component_names if self.tracker.probe is not None else ()
+        change = weights_minus_one(self.config.reward_weights or {}, names) - weights_minus_one(saved_weights, names)
+        reweighed = self.memory.reweigh(self.config.reward_multiply * change)
+        unknown = len(self.memory) - reweighed
+        kept = f"; {unknown} saved before the memory kept reward components keep the old weights" if unknown else ""
+        print(f"reward_weights changed: the replay memory's {reweighed} stored rewards take the new weights{kept}")
 
     def _rescore_best(self) -> None:
         """Where this resume scores candidates on other episodes than best.pt's score is over, best.pt
@@ -449,9 +467,10 @@ class Trainer:
                 if c.training_episode_limit and self.episode_length + 1 >= c.training_episode_limit:
                     truncated = True  # the training time limit: stored as the env's own limit is
                 reward = float(reward)
-                stored = reward if self.reward_shaping is None else reward + self.reward_shaping(info)
+                components = () if self.tracker.probe is None else self.tracker.probe.components(info)
+                stored = reward if self.reward_changes is None else reward + float(self.reward_changes @ components)
                 self.memory.remember(self.obs, action, stored * c.reward_multiply, next_obs, terminated, truncated,
-                                     state_range=c.state_range, action_range=c.action_range)
+                                     state_range=c.state_range, action_range=c.action_range, components=components)
                 epoch_reward += reward
                 self.episode_return += reward
                 self.episode_length += 1

@@ -165,7 +165,9 @@ class RunConfig(BaseModel):
     env_process: bool = Field(False, description="Step the training env in a child process while the learner "
                               "updates, so that on two cores the simulator's step hides behind the update; "
                               "each action then comes from the policy one update behind (the last step of an "
-                              "epoch waits for its update). Evaluations stay in this process.")
+                              "epoch waits for its update). Evaluations stay in this process. The child "
+                              "builds the env by name: an id that your own code registers at run time is "
+                              "unknown there.")
     precision: Literal["fp32", "bf16"] = Field(
         "fp32", description="bf16 (td3, sac): hidden layers multiply in bfloat16 during updates (AMX / AVX-512 "
         "BF16 CPUs: ~3x faster matrix products); weights, optimiser, output layers, losses and acting stay "

@@ -8,6 +8,7 @@ and replayed to the parent's EpisodeTracker through a `ReplayedProbe`.
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import subprocess
@@ -127,8 +128,10 @@ class EnvProcess:
         self.name = name
         ours, theirs = socket.socketpair()
         with theirs:
+            # this interpreter's import path, which its caller may have extended at run time
+            path = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
             self._process = subprocess.Popen([sys.executable, "-m", "arise.training_env", str(theirs.fileno()), name],
-                                             pass_fds=(theirs.fileno(),))
+                                             pass_fds=(theirs.fileno(),), env=path)
         self._conn = Connection(ours.detach())
         try:
             self.observation_space, self.action_space, names = self._receive()

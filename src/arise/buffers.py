@@ -150,8 +150,8 @@ class ReplayBuffer:
         """Tensors (not numpy arrays) so that checkpoints load with torch's weights_only=True. They are
         views of the memory (a 1M-transition copy costs seconds): save them before it changes."""
         n = self.size
-        state: dict[str, Any] = {name: torch.from_numpy(getattr(self, name)[:n]) for name in (*self.ARRAYS,
-                                                                                               "components")}
+        arrays = (*self.ARRAYS, "components")  # components apart: load_state_dict takes memories saved without them
+        state: dict[str, Any] = {name: torch.from_numpy(getattr(self, name)[:n]) for name in arrays}
         return {**state, "position": self.position, "size": n, "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

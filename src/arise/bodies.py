@@ -141,14 +141,17 @@ class EpisodeTracker:
         self.steps, self.height_sum, self.height_min = 0, 0.0, math.inf
         self.component_sums = np.zeros(len(self.probe.component_names))
 
-    def step(self, info: dict[str, Any]) -> None:
+    def step(self, info: dict[str, Any]) -> tuple[float, ...]:
+        """Returns the step's reward components (none for a body without a probe)."""
         if self.probe is None:
-            return
+            return ()
         pose = self.last_pose = self.probe.pose()
         self.steps += 1
         self.height_sum += pose.com_height
         self.height_min = min(self.height_min, pose.com_height)
-        self.component_sums += self.probe.components(info)
+        components = self.probe.components(info)
+        self.component_sums += components
+        return components
 
     def finish(self) -> dict[str, float]:
         if self.probe is None or self.start_pose is None or self.steps == 0:

@@ -467,14 +467,13 @@ class Trainer:
                 if c.training_episode_limit and self.episode_length + 1 >= c.training_episode_limit:
                     truncated = True  # the training time limit: stored as the env's own limit is
                 reward = float(reward)
-                components = () if self.tracker.probe is None else self.tracker.probe.components(info)
+                components = self.tracker.step(info)
                 stored = reward if self.reward_changes is None else reward + float(self.reward_changes @ components)
                 self.memory.remember(self.obs, action, stored * c.reward_multiply, next_obs, terminated, truncated,
                                      state_range=c.state_range, action_range=c.action_range, components=components)
                 epoch_reward += reward
                 self.episode_return += reward
                 self.episode_length += 1
-                self.tracker.step(info)
                 if self.step >= c.warm_up and len(self.memory) >= self.min_memory:
                     owed = c.env_process
                     if not owed:

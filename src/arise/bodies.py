@@ -120,6 +120,11 @@ def make_probe(env: gym.Env) -> BodyProbe | None:
     return None
 
 
+def component_names(probe: BodyProbe | None) -> tuple[str, ...]:
+    """The reward components the body reports (none without a probe)."""
+    return () if probe is None else probe.component_names
+
+
 def metric_names(probe: BodyProbe | None) -> list[str]:
     if probe is None:
         return []

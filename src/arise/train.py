@@ -24,7 +24,7 @@ from tqdm import tqdm
 from arise import checkpoint, runlock, runtime
 from arise.algos import Algorithm, make_algorithm
 from arise.best import BestChoice, Verdict
-from arise.bodies import BodyProbe, EpisodeTracker, make_probe, metric_names
+from arise.bodies import BodyProbe, EpisodeTracker, component_names, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_number, validate
 from arise.envs import NonFiniteGuard, make_env, space_dims
@@ -69,7 +69,7 @@ def reward_weight_changes(config: RunConfig, probe: BodyProbe | None) -> np.ndar
     """What reward_weights add to a step's env reward per reward component (weight - 1); None when unset."""
     if not config.reward_weights:
         return None
-    names = probe.component_names if probe is not None else ()
+    names = component_names(probe)
     if unknown := sorted(set(config.reward_weights) - set(names)):
         known = f"its components: {', '.join(names)}" if names else "it reports no reward components"
         raise ConfigError(f"reward_weights names {', '.join(unknown)}, not a reward component of {config.env} "
@@ -200,7 +200,7 @@ class Trainer:
         # numpy reserves the arrays lazily: one bigger than the machine would be killed once it filled up
         # the arrays hold buffer_size transitions, but a run shorter than that only ever touches its steps'
         used = min(c.buffer_size, c.total_steps)
-        components = len(self.env.probe.component_names) if self.env.probe is not None else 0
+        components = len(component_names(self.env.probe))
         needed = memory_bytes(used, self.obs_dim, self.act_dim, c.prioritized_replay, components)
         machine = ram_bytes()
         if needed > machine:
@@ -322,7 +322,7 @@ class Trainer:
     def _reweigh_memory(self, saved_weights: dict[str, float]) -> None:
         """A resume that changes reward_weights: the stored rewards take the new weights too, not only those
         stored from now on (else a 1M memory would mix the two for 1M steps)."""
-        names = self.tracker.probe.component_names if self.tracker.probe is not None else ()
+        names = component_names(self.tracker.probe)
         change = weights_minus_one(self.config.reward_weights or {}, names) - weights_minus_one(saved_weights, names)
         reweighed = self.memory.reweigh(self.config.reward_multiply * change)
         unknown = len(self.memory) - reweighed

@@ -84,13 +84,12 @@ def _serve(conn: Connection, name: str) -> None:
     """The child's loop: one reply per command, ("ok", result) or ("error", exception)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops, then closes us
     try:
-        env = make_env(name)
-        probe = make_probe(env)
+        env = InProcessEnv(name)
     except Exception as error:  # the parent raises it
         _send_error(conn, error)
         return
-    names = None if probe is None else probe.component_names
-    conn.send(("ok", (env.observation_space, env.action_space, names)))
+    probe = env.probe
+    conn.send(("ok", (env.observation_space, env.action_space, None if probe is None else probe.component_names)))
     while True:
         try:
             command, argument = conn.recv()
@@ -98,16 +97,16 @@ def _serve(conn: Connection, name: str) -> None:
             break
         try:
             if command == "step":
-                obs, reward, terminated, truncated, info = env.step(argument)
+                env.step_async(argument)
+                obs, reward, terminated, truncated, info = env.step_wait()
                 reading = None if probe is None else (probe.pose(), probe.components(info))
                 reply: Any = (obs, float(reward), bool(terminated), bool(truncated), info, reading)
             elif command == "reset":
-                obs, _ = env.reset(seed=argument)
-                reply = (obs, None if probe is None else (probe.pose(), probe.dt))
+                reply = (env.reset(argument), None if probe is None else (probe.pose(), probe.dt))
             elif command == "get_rng":
-                reply = env.unwrapped.np_random.bit_generator.state
+                reply = env.rng_state
             elif command == "set_rng":
-                env.unwrapped.np_random.bit_generator.state = argument
+                env.rng_state = argument
                 reply = None
             else:  # "close"
                 break
@@ -138,8 +137,7 @@ class EnvProcess:
         except BaseException:
             self.close()
             raise
-        self._replayed = None if names is None else ReplayedProbe(names)
-        self.probe: BodyProbe | None = self._replayed
+        self.probe = None if names is None else ReplayedProbe(names)
 
     def _call(self, command: str, argument: Any = None) -> Any:
         self._send(command, argument)
@@ -170,8 +168,8 @@ class EnvProcess:
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         obs, reading = self._call("reset", seed)
-        if self._replayed is not None:
-            self._replayed.last_pose, self._replayed.dt = reading
+        if self.probe is not None:
+            self.probe.last_pose, self.probe.dt = reading
         return obs
 
     def step_async(self, action: np.ndarray) -> None:
@@ -179,8 +177,8 @@ class EnvProcess:
 
     def step_wait(self) -> StepResult:
         obs, reward, terminated, truncated, info, reading = self._receive()
-        if self._replayed is not None:
-            self._replayed.last_pose, self._replayed.last_components = reading
+        if self.probe is not None:
+            self.probe.last_pose, self.probe.last_components = reading
         return obs, reward, terminated, truncated, info
 
     @property

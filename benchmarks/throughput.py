@@ -17,7 +17,8 @@ are plain), td3 and sac (their presets on `humanoid-mujoco`), and td3-bf16 / sac
 arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without bfloat16 matrix units), sac-pybullet
 (the SAC preset of the report's body, `humanoid`, as the long runs train it); each
 with `-env-process` appended is the same with arise's `env_process: true` (the env steps in a child process
-on the other core while the update runs; SB3's loop has no such mode).
+on the other core while the update runs; SB3's loop has no such mode). SB3 runs once per preset: a case's
+arise-only overrides leave its run as it is, so twins share its figure.
 """
 
 from __future__ import annotations
@@ -189,6 +190,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     rows, loops = [], []
+    peers: dict[str, float] = {}  # SB3's steps/s by preset: its cases' arise-only overrides do not change SB3's run
     for case in args.cases:
         config = bench_config(case, args.steps)
         try:
@@ -199,7 +201,10 @@ def main() -> None:
         ours, trainer, in_loop = arise_sps(config)
         update_ms, env_ms = bare_costs(trainer, config)
         floor_ms = update_flops(trainer, config) / matmul_flops_per_s(config) * 1e3
-        peer = sb3_sps(case, config)
+        preset = CASES[case][0]
+        if preset not in peers:
+            peers[preset] = sb3_sps(case, config)
+        peer = peers[preset]
         loop_ms = 1e3 / ours
         rows.append((case, config.env, ours, peer, update_ms, env_ms, loop_ms, floor_ms))
         loops.append((case, loop_ms, in_loop, update_ms, env_ms))

@@ -297,8 +297,8 @@ class Trainer:
                 self.memory, memory = self._new_memory(), None  # none of a half-loaded one
         if memory is not None:  # the same critics on the same memory: their recent losses still hold
             self.critic_losses.extend(progress.get("critic_losses", []))
-            if (self.config.reward_weights or {}) != (payload["config"].get("reward_weights") or {}):
-                self._reweigh_memory(payload["config"].get("reward_weights") or {})
+            if (self.config.reward_weights or {}) != (saved_weights := payload["config"].get("reward_weights") or {}):
+                self._reweigh_memory(saved_weights)
         self._rescore_best()
         c = self.config
         if c.resume_anchor == 0 and hasattr(self.agent, "stop_anchor"):  # a saved pull turned off on this resume

@@ -3,6 +3,8 @@ this process, resumable bit for bit, and a clear stop when the child dies."""
 
 import os
 import signal
+import threading
+from multiprocessing.connection import Pipe
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ from arise.config import validate
 from arise.errors import EnvError, SimulatorError
 from arise.log import read_csv
 from arise.train import Trainer, resume, train
-from arise.training_env import EnvProcess, InProcessEnv
+from arise.training_env import EnvProcess, InProcessEnv, _send_error
 
 from .test_resume import BASE
 
@@ -88,3 +90,17 @@ def test_ctrl_c_leaves_the_child_to_its_parent() -> None:
     finally:
         child.close()
     assert child._process.returncode == 0
+
+
+class _ErrorHoldingALock(Exception):
+    def __init__(self) -> None:
+        super().__init__("the simulator's handle is gone")
+        self.lock = threading.Lock()  # cannot be pickled
+
+
+def test_an_error_that_cannot_be_pickled_reaches_the_parent_as_its_text() -> None:
+    child_end, parent_end = Pipe()
+    _send_error(child_end, _ErrorHoldingALock())
+    status, error = parent_end.recv()
+    assert status == "error" and isinstance(error, RuntimeError)
+    assert str(error) == "_ErrorHoldingALock: the simulator's handle is gone"

@@ -1,13 +1,20 @@
-"""Count the PyBullet humanoid's joints-at-limit cost `weight` times in rewards its replay memory already holds.
+"""Weigh one of the PyBullet humanoid's reward components anew in rewards its replay memory already holds.
 
-python docs/run-logs/sac-humanoid-relabelled-memory/relabel.py RUN_DIR --weight 3 --first N
+python docs/run-logs/sac-humanoid-relabelled-memory/relabel.py RUN_DIR --component joints_at_limit_cost \
+    --weight 3 --first N
+python docs/run-logs/sac-humanoid-relabelled-memory/relabel.py RUN_DIR --component electricity_cost \
+    --weight 2 --first N
 
-A resume that changes reward_weights changes only the transitions stored after it; the memory's older ones keep
-the old weighting until they are overwritten. This adds (weight - 1) x the env's joints-at-limit cost to the
-rewards of the memory's first N slots (those stored before the weights changed; the memory must not have
-wrapped). The cost is -0.1 per joint past 0.99 of its range, read from the transition's next observation as the
-env reads it from the same state; before changing anything the script checks that against the env's own reward
-component on 3,000 random steps. n_step 1 and reward_multiply 1 only (the stored reward is the step's).
+For memories saved before the replay memory kept each step's reward components (arise now reweighs those itself on
+a resume that changes reward_weights). This adds (weight - old_weight) x the component to the rewards of the
+memory's first N slots (those stored with old_weight; the memory must not have wrapped), the component recomputed
+from the transition as the env computes it from the same state:
+- joints_at_limit_cost: -0.1 per joint past 0.99 of its range, read from the next observation;
+- electricity_cost: -8.5 x mean |action x joint speed| - 0.425 x mean action², the speeds read from the next
+  observation (the env's, scaled as it scales them; the observation clips them at ±5, so a step with a faster
+  joint is not exact, and the script counts those).
+Before changing anything the script checks the formula against the env's own component on 3,000 random steps.
+n_step 1 and reward_multiply 1 only (the stored reward is the step's).
 """
 
 import argparse
@@ -19,46 +26,70 @@ import torch
 from arise import checkpoint
 from arise.envs import make_env
 
-JOINT_POSITIONS = slice(8, 42, 2)  # HumanoidBulletEnv's observation: 8 of the torso, then (position, speed) x 17
+# HumanoidBulletEnv's observation: 8 of the torso, then (position, speed) x 17, then the two feet's contacts
+JOINT_POSITIONS, JOINT_SPEEDS = slice(8, 42, 2), slice(9, 42, 2)
+COMPONENT_INDEX = {"electricity_cost": 2, "joints_at_limit_cost": 3}  # of alive, progress, electricity, joints, feet
 
 
-def joints_at_limit_cost(next_obs: np.ndarray) -> np.ndarray:
+def joints_at_limit_cost(actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
     return -0.1 * np.count_nonzero(np.abs(next_obs[..., JOINT_POSITIONS]) > 0.99, axis=-1)
 
 
-def check_against_the_env(steps: int = 3000) -> None:
+def electricity_cost(actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
+    actions = actions.astype(np.float64)
+    return (-8.5 * np.abs(actions * next_obs[..., JOINT_SPEEDS]).mean(axis=-1)
+            - 0.425 * np.square(actions).mean(axis=-1))
+
+
+COSTS = {"joints_at_limit_cost": joints_at_limit_cost, "electricity_cost": electricity_cost}
+
+
+def check_against_the_env(component: str, steps: int = 3000) -> None:
     env = make_env("humanoid")
     env.reset(seed=1)
     rng = np.random.default_rng(0)
+    worst, clipped = 0.0, 0
     for _ in range(steps):
-        next_obs, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 17).astype(np.float32))
-        component = env.unwrapped.rewards[3]  # alive, progress, electricity, joints at limit, feet collision
-        assert joints_at_limit_cost(next_obs) == component, (joints_at_limit_cost(next_obs), component)
+        action = rng.uniform(-1, 1, 17).astype(np.float32)
+        next_obs, _, terminated, truncated, _ = env.step(action)
+        ours, env_value = COSTS[component](action, next_obs), env.unwrapped.rewards[COMPONENT_INDEX[component]]
+        if component == "electricity_cost" and clipped_speed(next_obs):
+            clipped += 1
+        else:
+            worst = max(worst, abs(float(ours) - env_value))
         if terminated or truncated:
             env.reset()
     env.close()
+    assert worst < 1e-5, f"{component} recomputed differs from the env's by up to {worst}"
+    print(f"{component}: the formula matches the env's on {steps - clipped:,} random steps (largest difference "
+          f"{worst:.1e}); {clipped} steps with a joint speed clipped in the observation left out")
+
+
+def clipped_speed(next_obs: np.ndarray) -> np.ndarray:
+    return (np.abs(next_obs[..., JOINT_SPEEDS]) >= 5.0).any(axis=-1)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path)
-    parser.add_argument("--weight", type=float, required=True)
-    parser.add_argument("--first", type=int, required=True, help="slots stored before the weights changed")
+    parser.add_argument("--component", choices=sorted(COSTS), required=True)
+    parser.add_argument("--weight", type=float, required=True, help="the component's new weight")
+    parser.add_argument("--old-weight", type=float, default=1.0, help="the weight the first N rewards hold")
+    parser.add_argument("--first", type=int, required=True, help="slots stored with old_weight")
     args = parser.parse_args()
     config = checkpoint.load(args.run, mmap=True)["config"]
     assert config["env"] == "humanoid" and config["n_step"] == 1 and config["reward_multiply"] == 1.0, config
-    check_against_the_env()
+    check_against_the_env(args.component)
     payload = checkpoint.load(args.run, checkpoint.MEMORY)
     memory = payload["memory"]
     size, position = int(memory["size"]), int(memory["position"])
     assert position == size and size < config["buffer_size"] and args.first <= size, (position, size)
-    next_obs = memory["next_obs"][: args.first].numpy()
-    cost = joints_at_limit_cost(next_obs)
-    extra = (args.weight - 1.0) * cost
+    cost = COSTS[args.component](memory["actions"][: args.first].numpy(), memory["next_obs"][: args.first].numpy())
     before = memory["rewards"][: args.first].clone()
-    memory["rewards"][: args.first] += torch.from_numpy(extra.astype(np.float32))
+    memory["rewards"][: args.first] += torch.from_numpy(((args.weight - args.old_weight) * cost).astype(np.float32))
     print(f"{args.first:,} of {size:,} transitions relabelled: mean reward {before.mean():.3f} -> "
-          f"{memory['rewards'][: args.first].mean():.3f}; joints at a limit a step: {-cost.mean() / 0.1:.2f}")
+          f"{memory['rewards'][: args.first].mean():.3f}; mean {args.component} a step {cost.mean():.3f}; "
+          f"{int(clipped_speed(memory['next_obs'][: args.first].numpy()).sum()):,} with a joint speed clipped")
     checkpoint.save({key: value for key, value in payload.items() if key != "format"},
                     checkpoint.resolve(args.run, checkpoint.MEMORY))
 

@@ -7,13 +7,14 @@ python docs/run-logs/sac-humanoid-relabelled-memory/relabel.py RUN_DIR --compone
 
 For memories saved before the replay memory kept each step's reward components (arise now reweighs those itself on
 a resume that changes reward_weights). This adds (weight - old_weight) x the component to the rewards of the
-memory's first N slots (those stored with old_weight; the memory must not have wrapped), the component recomputed
-from the transition as the env computes it from the same state:
+memory's first N slots (those stored with old_weight and without their components; the memory must not have
+wrapped), the component recomputed from the transition as the env computes it from the same state:
 - joints_at_limit_cost: -0.1 per joint past 0.99 of its range, read from the next observation;
 - electricity_cost: -8.5 x mean |action x joint speed| - 0.425 x mean action², the speeds read from the next
   observation (the env's, scaled as it scales them; the observation clips them at ±5, so a step with a faster
   joint is not exact, and the script counts those).
-Before changing anything the script checks the formula against the env's own component on 3,000 random steps.
+Before changing anything the script checks the formula against the env's own component on 3,000 random steps,
+and against the memory's record of it where the memory has one.
 n_step 1 and reward_multiply 1 only (the stored reward is the step's).
 """
 
@@ -84,7 +85,17 @@ def main() -> None:
     memory = payload["memory"]
     size, position = int(memory["size"]), int(memory["position"])
     assert position == size and size < config["buffer_size"] and args.first <= size, (position, size)
-    cost = COSTS[args.component](memory["actions"][: args.first].numpy(), memory["next_obs"][: args.first].numpy())
+    known = ~memory["components"].isnan().any(dim=1) if "components" in memory else torch.zeros(size, dtype=torch.bool)
+    assert not known[: args.first].any(), "slots that kept their components: a resume reweighs those itself"
+    cost = COSTS[args.component](memory["actions"].numpy(), memory["next_obs"].numpy())
+    if known.any():  # the memory's own record of the component, where it has one, checks the formula again
+        recorded = memory["components"][known, COMPONENT_INDEX[args.component]].numpy()
+        exact = ~clipped_speed(memory["next_obs"][known].numpy())
+        worst = np.abs(cost[known.numpy()] - recorded)[exact].max()
+        assert worst < 1e-5, f"the formula differs from the memory's recorded {args.component} by up to {worst}"
+        print(f"the formula matches the {int(exact.sum()):,} recorded {args.component}s "
+              f"(largest difference {worst:.1e})")
+    cost = cost[: args.first]
     before = memory["rewards"][: args.first].clone()
     memory["rewards"][: args.first] += torch.from_numpy(((args.weight - args.old_weight) * cost).astype(np.float32))
     print(f"{args.first:,} of {size:,} transitions relabelled: mean reward {before.mean():.3f} -> "

@@ -54,7 +54,7 @@ def check_against_the_env(component: str, steps: int = 3000) -> None:
         action = rng.uniform(-1, 1, 17).astype(np.float32)
         next_obs, _, terminated, truncated, _ = env.step(action)
         ours, env_value = COSTS[component](action, next_obs), env.unwrapped.rewards[COMPONENT_INDEX[component]]
-        if component == "electricity_cost" and clipped_speed(next_obs):
+        if inexact(component, next_obs):
             clipped += 1
         else:
             worst = max(worst, abs(float(ours) - env_value))
@@ -63,10 +63,13 @@ def check_against_the_env(component: str, steps: int = 3000) -> None:
     env.close()
     assert worst < 1e-5, f"{component} recomputed differs from the env's by up to {worst}"
     print(f"{component}: the formula matches the env's on {steps - clipped:,} random steps (largest difference "
-          f"{worst:.1e}); {clipped} steps with a joint speed clipped in the observation left out")
+          f"{worst:.1e}); {clipped} not exact (a joint speed clipped in the observation) left out")
 
 
-def clipped_speed(next_obs: np.ndarray) -> np.ndarray:
+def inexact(component: str, next_obs: np.ndarray) -> np.ndarray:
+    """Where the recomputed component cannot be exact: electricity where a joint speed is clipped at ±5."""
+    if component != "electricity_cost":
+        return np.zeros(next_obs.shape[:-1], dtype=bool)
     return (np.abs(next_obs[..., JOINT_SPEEDS]) >= 5.0).any(axis=-1)
 
 
@@ -90,7 +93,7 @@ def main() -> None:
     cost = COSTS[args.component](memory["actions"].numpy(), memory["next_obs"].numpy())
     if known.any():  # the memory's own record of the component, where it has one, checks the formula again
         recorded = memory["components"][known, COMPONENT_INDEX[args.component]].numpy()
-        exact = ~clipped_speed(memory["next_obs"][known].numpy())
+        exact = ~inexact(args.component, memory["next_obs"][known].numpy())
         worst = np.abs(cost[known.numpy()] - recorded)[exact].max()
         assert worst < 1e-5, f"the formula differs from the memory's recorded {args.component} by up to {worst}"
         print(f"the formula matches the {int(exact.sum()):,} recorded {args.component}s "
@@ -100,7 +103,7 @@ def main() -> None:
     memory["rewards"][: args.first] += torch.from_numpy(((args.weight - args.old_weight) * cost).astype(np.float32))
     print(f"{args.first:,} of {size:,} transitions relabelled: mean reward {before.mean():.3f} -> "
           f"{memory['rewards'][: args.first].mean():.3f}; mean {args.component} a step {cost.mean():.3f}; "
-          f"{int(clipped_speed(memory['next_obs'][: args.first].numpy()).sum()):,} with a joint speed clipped")
+          f"{int(inexact(args.component, memory['next_obs'][: args.first].numpy()).sum()):,} not exact")
     checkpoint.save({key: value for key, value in payload.items() if key != "format"},
                     checkpoint.resolve(args.run, checkpoint.MEMORY))
 

@@ -2,6 +2,8 @@
 
 python docs/run-logs/sac-humanoid-costs/gait.py RUN_DIR[:CHECKPOINT] [RUN_DIR[:CHECKPOINT] ...]   (default best.pt)
 
+`zoo` in place of a run plays the policy bundled with pybullet (zoo_policy.py), for comparison.
+
 The env's joints-at-limit cost is 0.1 per joint past 0.99 of its range, each step; its electricity cost is 8.5 x mean
 |action x joint speed| + 0.425 x mean action² (the joint speeds scaled as the observation scales them), printed
 joint by joint for the six costliest.
@@ -11,6 +13,7 @@ import sys
 from typing import Any
 
 import numpy as np
+from zoo_policy import ZooPolicy
 
 from arise import runtime
 from arise.bodies import EpisodeTracker, make_probe
@@ -50,7 +53,7 @@ class JointRecorder(EpisodeTracker):
 runtime.configure(1)
 for spec in sys.argv[1:]:
     path, _, which = spec.partition(":")
-    _, agent = load_agent(path, which or "best.pt")
+    agent = ZooPolicy() if spec == "zoo" else load_agent(path, which or "best.pt")[1]
     env = make_env("humanoid")
     player, recorder = ActionRecorder(agent), JointRecorder(env)
     episode = run_episode(player, env, SEED, recorder)

@@ -1,6 +1,6 @@
 """Score the humanoid policy that ships inside the pybullet package on arise's `humanoid` env: a reference only.
 
-python docs/run-logs/pybullet-zoo-reference/zoo_policy.py [EPISODES] [SEED]
+python docs/run-logs/sac-humanoid-costs/zoo_policy.py [EPISODES] [SEED]
 
 pybullet_envs/examples/enjoy_TF_HumanoidBulletEnv_v0_2017may.py holds the weights of a 44-256-128-17 ReLU policy
 (Roboschool's 2017 agent zoo, ported). That example imports the old `gym`, so this script reads the weights out of

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from relabel import COMPONENT_INDEX, COSTS, check_against_the_env, inexact
+from relabel import COMPONENT_INDEX, COSTS, check_against_the_env, inexact, save_memory
 
 from arise import checkpoint
 from arise.bodies import BULLET_REWARD_NAMES
@@ -73,8 +73,7 @@ def main() -> None:
           f"{dict(zip(BULLET_REWARD_NAMES, filled.mean(axis=0).round(3).tolist(), strict=True))}; "
           f"{int(inexact('electricity_cost', memory['next_obs'][unknown].numpy()).sum()):,} with a clipped "
           f"joint speed (their progress carries the electricity cost's error)")
-    checkpoint.save({key: value for key, value in payload.items() if key != "format"},
-                    checkpoint.resolve(args.run, checkpoint.MEMORY))
+    save_memory(args.run, payload)
 
 
 if __name__ == "__main__":

@@ -73,6 +73,12 @@ def inexact(component: str, next_obs: np.ndarray) -> np.ndarray:
     return (np.abs(next_obs[..., JOINT_SPEEDS]) >= 5.0).any(axis=-1)
 
 
+def save_memory(run: Path, payload: dict) -> None:
+    """Write the memory file back as arise reads it (the checkpoint format's own key is added by save)."""
+    checkpoint.save({key: value for key, value in payload.items() if key != "format"},
+                    checkpoint.resolve(run, checkpoint.MEMORY))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path)
@@ -104,8 +110,7 @@ def main() -> None:
     print(f"{args.first:,} of {size:,} transitions relabelled: mean reward {before.mean():.3f} -> "
           f"{memory['rewards'][: args.first].mean():.3f}; mean {args.component} a step {cost.mean():.3f}; "
           f"{int(inexact(args.component, memory['next_obs'][: args.first].numpy()).sum()):,} not exact")
-    checkpoint.save({key: value for key, value in payload.items() if key != "format"},
-                    checkpoint.resolve(args.run, checkpoint.MEMORY))
+    save_memory(args.run, payload)
 
 
 if __name__ == "__main__":

@@ -21,9 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from relabel import COMPONENT_INDEX, COSTS, check_against_the_env, inexact, save_memory
+from relabel import COMPONENT_INDEX, COSTS, check_against_the_env, inexact, load_memory, run_config, save_memory
 
-from arise import checkpoint
 from arise.bodies import BULLET_REWARD_NAMES
 
 
@@ -31,11 +30,11 @@ def reconstruct(memory: dict, slots: np.ndarray, weights: np.ndarray) -> np.ndar
     """The five components (BULLET_REWARD_NAMES' order) of the given slots."""
     actions, next_obs = memory["actions"][slots].numpy(), memory["next_obs"][slots].numpy()
     components = np.zeros((len(slots), len(BULLET_REWARD_NAMES)))
-    components[:, 0] = np.where(memory["terminated"][slots].numpy() > 0.5, -1.0, 2.0)
+    components[:, BULLET_REWARD_NAMES.index("alive")] = np.where(memory["terminated"][slots].numpy() > 0.5, -1.0, 2.0)
     for name, cost in COSTS.items():
         components[:, COMPONENT_INDEX[name]] = cost(actions, next_obs)
     progress = BULLET_REWARD_NAMES.index("progress")
-    rest = components @ weights - components[:, progress] * weights[progress]
+    rest = components @ weights  # the progress column is still 0 here: every other component at its saved weight
     components[:, progress] = (memory["rewards"][slots].numpy().astype(np.float64) - rest) / weights[progress]
     return components
 
@@ -44,15 +43,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path)
     args = parser.parse_args()
-    config = checkpoint.load(args.run, mmap=True)["config"]
-    assert config["env"] == "humanoid" and config["n_step"] == 1 and config["reward_multiply"] == 1.0, config
+    config = run_config(args.run)
     weights = np.array([config["reward_weights"].get(name, 1.0) for name in BULLET_REWARD_NAMES])
     for name in COSTS:
         check_against_the_env(name)
-    payload = checkpoint.load(args.run, checkpoint.MEMORY)
-    memory = payload["memory"]
-    size = int(memory["size"])
-    assert int(memory["position"]) == size < config["buffer_size"], "the memory must not have wrapped"
+    payload, memory, size = load_memory(args.run, config)
     known = ~memory["components"][:size].isnan().any(dim=1).numpy()
     unknown = np.flatnonzero(~known)
     assert unknown.size, "every slot has its components already"

@@ -25,11 +25,12 @@ import numpy as np
 import torch
 
 from arise import checkpoint
+from arise.bodies import BULLET_REWARD_NAMES
 from arise.envs import make_env
 
 # HumanoidBulletEnv's observation: 8 of the torso, then (position, speed) x 17, then the two feet's contacts
 JOINT_POSITIONS, JOINT_SPEEDS = slice(8, 42, 2), slice(9, 42, 2)
-COMPONENT_INDEX = {"electricity_cost": 2, "joints_at_limit_cost": 3}  # of alive, progress, electricity, joints, feet
+COMPONENT_INDEX = {name: BULLET_REWARD_NAMES.index(name) for name in ("electricity_cost", "joints_at_limit_cost")}
 
 
 def joints_at_limit_cost(actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
@@ -73,6 +74,22 @@ def inexact(component: str, next_obs: np.ndarray) -> np.ndarray:
     return (np.abs(next_obs[..., JOINT_SPEEDS]) >= 5.0).any(axis=-1)
 
 
+def run_config(run: Path) -> dict:
+    """The run's saved configuration; the scripts here serve one-step humanoid memories only."""
+    config = checkpoint.load(run, mmap=True)["config"]
+    assert config["env"] == "humanoid" and config["n_step"] == 1 and config["reward_multiply"] == 1.0, config
+    return config
+
+
+def load_memory(run: Path, config: dict) -> tuple[dict, dict, int]:
+    """The memory file's payload, its memory and its size; a memory that wrapped has lost the slot order."""
+    payload = checkpoint.load(run, checkpoint.MEMORY)
+    memory = payload["memory"]
+    size, position = int(memory["size"]), int(memory["position"])
+    assert position == size < config["buffer_size"], f"the memory must not have wrapped ({position}, {size})"
+    return payload, memory, size
+
+
 def save_memory(run: Path, payload: dict) -> None:
     """Write the memory file back as arise reads it (the checkpoint format's own key is added by save)."""
     checkpoint.save({key: value for key, value in payload.items() if key != "format"},
@@ -87,13 +104,10 @@ def main() -> None:
     parser.add_argument("--old-weight", type=float, default=1.0, help="the weight the first N rewards hold")
     parser.add_argument("--first", type=int, required=True, help="slots stored with old_weight")
     args = parser.parse_args()
-    config = checkpoint.load(args.run, mmap=True)["config"]
-    assert config["env"] == "humanoid" and config["n_step"] == 1 and config["reward_multiply"] == 1.0, config
+    config = run_config(args.run)
     check_against_the_env(args.component)
-    payload = checkpoint.load(args.run, checkpoint.MEMORY)
-    memory = payload["memory"]
-    size, position = int(memory["size"]), int(memory["position"])
-    assert position == size and size < config["buffer_size"] and args.first <= size, (position, size)
+    payload, memory, size = load_memory(args.run, config)
+    assert args.first <= size, (args.first, size)
     known = ~memory["components"].isnan().any(dim=1) if "components" in memory else torch.zeros(size, dtype=torch.bool)
     assert not known[: args.first].any(), "slots that kept their components: a resume reweighs those itself"
     cost = COSTS[args.component](memory["actions"].numpy(), memory["next_obs"].numpy())

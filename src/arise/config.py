@@ -95,6 +95,10 @@ class RunConfig(BaseModel):
                             "annealed linearly to 1 over the run (its epochs x steps: a resume "
                             "that changes epochs re-times the rest of the anneal).")
     per_epsilon: float = Field(1e-6, gt=0, description="PER: added to |TD error| so no priority is 0.")
+    mirror_augmentation: bool = Field(False, description="Mirror half of every sampled batch across the body's "
+                                      "sagittal plane (left and right trade places; humanoid only), so a right "
+                                      "step teaches the left one too and symmetric gaits are favoured (Abdolhosseini "
+                                      "et al. 2019). Costs no env steps and next to no update time.")
     n_step: int = Field(1, ge=1, le=100, description="n-step returns: each update target sums up to n "
                         "discounted rewards before it bootstraps (1: the papers' one-step target).")
     critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic's weight "

@@ -27,7 +27,7 @@ from arise.best import BestChoice, Verdict
 from arise.bodies import BodyProbe, EpisodeTracker, component_names, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_number, validate
-from arise.envs import NonFiniteGuard, make_env, space_dims
+from arise.envs import NonFiniteGuard, make_env, resolve, space_dims
 from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, SimulatorError
 from arise.evaluate import Evaluation, evaluate, load_agent
 from arise.log import (
@@ -40,6 +40,7 @@ from arise.log import (
     rows_up_to,
     run_config_path,
 )
+from arise.mirror import mirror_for
 from arise.policy import policy_payload
 from arise.runtime import configure, ram_bytes
 from arise.training_env import training_env
@@ -60,7 +61,8 @@ RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_epis
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
 RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights", "training_episode_limit", "actor_learning_rate",
-                      "critic_learning_rate", "lr_decay_milestones", "lr_decay_factor", "env_process"}
+                      "critic_learning_rate", "lr_decay_milestones", "lr_decay_factor", "env_process",
+                      "mirror_augmentation"}
 RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
 DAMAGED_CHECKPOINT_FIX = "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run"
 
@@ -172,6 +174,7 @@ class Trainer:
         self.device = check_device(config)
         configure(config.threads)
         seed_everything(config.seed)
+        self.mirror = mirror_for(resolve(config.env)) if config.mirror_augmentation else None
         self.env = training_env(config.env, in_child=config.env_process)
         self.obs_dim, self.act_dim = space_dims(self.env)
         self.agent = make_algorithm(config.model_copy(update={"device": self.device}), self.obs_dim,
@@ -180,6 +183,8 @@ class Trainer:
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
         self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
         self.observe = getattr(self.agent, "observe", None)  # observation statistics, when normalising
+        if self.observe is not None and self.mirror is not None:
+            self.observe = self._observe_with_mirror
         self.memory = self._new_memory()
         self.env.action_space.seed(config.seed + 3)
         self.run_dir = run_dir
@@ -531,9 +536,17 @@ class Trainer:
                 self._begin_episode(epoch + 1)
         progress.close()
 
+    def _observe_with_mirror(self, obs: np.ndarray) -> None:
+        """Feed the statistics each state and its mirror image, so that half-mirrored batches are normalised
+        by statistics that are symmetric too."""
+        self.agent.observe(obs)
+        self.agent.observe(self.mirror.obs(obs))
+
     def _update(self, losses: dict[str, float]) -> None:
         """One update from a sampled batch; its losses are added to `losses`."""
         batch = self.memory.samples(self.config.batch_size)
+        if self.mirror is not None:
+            batch = self.mirror.batch(batch)
         for key, value in self.agent.update(batch).items():
             losses[key] = losses.get(key, 0.0) + value
         if batch.indices is not None:  # prioritised replay: new priorities from the TD errors

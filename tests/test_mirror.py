@@ -1,0 +1,112 @@
+"""Mirror maps: involutions, and true to the simulator: a mirrored state under a mirrored action moves as the
+mirror image of the original (PyBullet's humanoid, bit for bit while no contact or pile of joint limits
+makes its solver's order show)."""
+
+import numpy as np
+import pytest
+
+from arise.buffers import Batch
+from arise.config import validate
+from arise.envs import make_env
+from arise.errors import ConfigError
+from arise.mirror import HUMANOID_JOINTS, MIRRORS, mirror_for
+from arise.train import Trainer
+
+HUMANOID = MIRRORS["HumanoidBulletEnv-v0"]
+
+
+def test_mirror_maps_are_involutions_that_move_every_entry_they_should() -> None:
+    rng = np.random.default_rng(0)
+    obs, actions = rng.normal(size=(5, 44)).astype(np.float32), rng.normal(size=(5, 17)).astype(np.float32)
+    np.testing.assert_array_equal(HUMANOID.obs(HUMANOID.obs(obs)), obs)
+    np.testing.assert_array_equal(HUMANOID.actions(HUMANOID.actions(actions)), actions)
+    assert sorted(HUMANOID.obs.index) == list(range(44)) and sorted(HUMANOID.actions.index) == list(range(17))
+    right_knee, left_knee = HUMANOID_JOINTS.index("right_knee"), HUMANOID_JOINTS.index("left_knee")
+    assert HUMANOID.actions.index[right_knee] == left_knee and HUMANOID.actions.sign[right_knee] == 1
+    assert list(HUMANOID.obs.index[42:]) == [43, 42]  # the feet's contacts trade places
+
+
+def test_batch_mirrors_its_second_half_and_keeps_what_is_mirror_blind() -> None:
+    rng = np.random.default_rng(1)
+    batch = Batch(rng.normal(size=(6, 44)).astype(np.float32), rng.normal(size=(6, 17)).astype(np.float32),
+                  rng.normal(size=6).astype(np.float32), rng.normal(size=(6, 44)).astype(np.float32),
+                  np.array([0, 1, 0, 0, 1, 0], np.float32), np.zeros(6, np.float32))
+    mirrored = HUMANOID.batch(batch)
+    for name, mirror in (("obs", HUMANOID.obs), ("actions", HUMANOID.actions), ("next_obs", HUMANOID.obs)):
+        np.testing.assert_array_equal(getattr(mirrored, name)[:3], getattr(batch, name)[:3])
+        np.testing.assert_array_equal(getattr(mirrored, name)[3:], mirror(getattr(batch, name)[3:]))
+        assert getattr(mirrored, name).dtype == np.float32
+    for name in ("rewards", "terminated", "truncated"):
+        assert getattr(mirrored, name) is getattr(batch, name)
+
+
+def test_unknown_body_has_no_mirror() -> None:
+    with pytest.raises(ConfigError, match=r"no left-right mirror is known for Pendulum-v1.*mirror_augmentation false"):
+        mirror_for("Pendulum-v1")
+
+
+TINY = {"env": "humanoid", "algorithm": "sac", "epochs": 1, "steps": 100, "warm_up": 50, "batch_size": 32,
+        "actor_layers": [16, 16], "critic_layers": [16, 16], "eval_interval": 1, "eval_episodes": 1, "plot": "none",
+        "mirror_augmentation": True, "obs_normalization": True}
+
+
+def test_training_mirrors_half_of_each_batch_and_keeps_symmetric_statistics(tmp_path) -> None:
+    trainer = Trainer(validate(TINY), tmp_path / "m")
+    sampled, updated = [], []
+    samples, update = trainer.memory.samples, trainer.agent.update
+    trainer.memory.samples = lambda size: sampled.append(samples(size)) or sampled[-1]
+    trainer.agent.update = lambda batch: updated.append(batch) or update(batch)
+    trainer.run()
+    assert len(updated) == 51  # steps 50 to 100
+    for raw, fed in zip(sampled, updated, strict=True):
+        np.testing.assert_array_equal(fed.obs, HUMANOID.batch(raw).obs)
+        np.testing.assert_array_equal(fed.actions, HUMANOID.batch(raw).actions)
+    mean = trainer.agent.stats.mean  # fed each state and its mirror: a mirrored state normalises as its image
+    np.testing.assert_allclose(HUMANOID.obs(mean), mean, atol=1e-6)
+
+
+def test_a_body_without_a_mirror_is_refused_before_its_env_is_built(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr("arise.train.training_env", lambda *args, **kwargs: pytest.fail("env built"))
+    with pytest.raises(ConfigError, match="no left-right mirror is known for Pendulum-v1"):
+        Trainer(validate({**TINY, "env": "pendulum"}), tmp_path / "p")
+
+
+def put_humanoid(source, target, mirrored: bool, lift: float = 0.0) -> None:
+    """Put target's humanoid in source's state (or its mirror image across the x-z plane), `lift` metres up."""
+    robot, other = source.unwrapped.robot, target.unwrapped.robot
+    pose = robot.robot_body.get_pose()
+    (x, y, z), (qx, qy, qz, qw) = pose[:3], pose[3:]
+    linear, angular = source.unwrapped._p.getBaseVelocity(robot.robot_body.bodies[robot.robot_body.bodyIndex])
+    joints = [robot.jdict[name].get_state() for name in HUMANOID_JOINTS]
+    if mirrored:  # a point's y flips; a rotation's axis is a pseudovector: its x and z flip
+        other.robot_body.reset_pose([x, -y, z + lift], [-qx, qy, -qz, qw])
+        (vx, vy, vz), (wx, wy, wz) = linear, angular
+        other.robot_body.reset_velocity([vx, -vy, vz], [-wx, wy, -wz])
+    else:
+        other.robot_body.reset_pose([x, y, z + lift], [qx, qy, qz, qw])
+        other.robot_body.reset_velocity(linear, angular)
+    for j, name in enumerate(HUMANOID_JOINTS):
+        k, sign = (HUMANOID.actions.index[j], HUMANOID.actions.sign[j]) if mirrored else (j, 1.0)
+        angle, speed = joints[k]
+        other.jdict[name].reset_current_position(sign * angle, sign * speed)
+    other.calc_state()
+    target.unwrapped.potential = other.calc_potential()  # the next step's progress starts from here
+
+
+def test_humanoid_mirror_is_the_simulators_own_symmetry() -> None:
+    original, mirror = make_env("humanoid"), make_env("humanoid")
+    original.reset(seed=0)
+    mirror.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for _ in range(15):  # away from the reset's pose: every joint moving
+        original.step(rng.uniform(-1, 1, 17).astype(np.float32))
+    put_humanoid(original, original, mirrored=False, lift=2.0)  # in the air: no contact for the solver to order
+    put_humanoid(original, mirror, mirrored=True)
+    for _ in range(5):
+        action = rng.uniform(-1, 1, 17).astype(np.float32)
+        obs, reward, *_ = original.step(action)
+        mirror_obs, mirror_reward, *_ = mirror.step(HUMANOID.actions(action))
+        np.testing.assert_allclose(mirror_obs, HUMANOID.obs(obs), atol=1e-6)
+        assert mirror_reward == pytest.approx(reward, abs=1e-5)
+    original.close()
+    mirror.close()

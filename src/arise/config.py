@@ -98,7 +98,9 @@ class RunConfig(BaseModel):
     mirror_augmentation: bool = Field(False, description="Mirror half of every sampled batch across the body's "
                                       "sagittal plane (left and right trade places; humanoid only), so a right "
                                       "step teaches the left one too and symmetric gaits are favoured (Abdolhosseini "
-                                      "et al. 2019). Costs no env steps and next to no update time.")
+                                      "et al. 2019); ~0.2 ms an update. Turned on by a resume of a trained humanoid, "
+                                      "the critics' loss rose 4.7x within an epoch (the mirrored states were new to "
+                                      "them): resume so with critic_loss_limit=0 (docs/results.md).")
     n_step: int = Field(1, ge=1, le=100, description="n-step returns: each update target sums up to n "
                         "discounted rewards before it bootstraps (1: the papers' one-step target).")
     critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic's weight "

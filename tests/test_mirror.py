@@ -71,6 +71,11 @@ def test_a_body_without_a_mirror_is_refused_before_its_env_is_built(tmp_path, mo
         Trainer(validate({**TINY, "env": "pendulum"}), tmp_path / "p")
 
 
+def test_mirroring_a_range_normalised_memory_is_refused() -> None:
+    with pytest.raises(ConfigError, match=r"mirror_augmentation flips signs.*set both null"):
+        validate({**TINY, "algorithm": "ddpg", "obs_normalization": False, "state_range": 10.0})
+
+
 def put_humanoid(source, target, mirrored: bool, lift: float = 0.0) -> None:
     """Put target's humanoid in source's state (or its mirror image across the x-z plane), `lift` metres up."""
     robot, other = source.unwrapped.robot, target.unwrapped.robot

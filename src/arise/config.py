@@ -243,6 +243,10 @@ class RunConfig(BaseModel):
         if self.obs_normalization and self.state_range is not None:  # two rescalings, applied in other orders
             raise ValueError("obs_normalization and state_range both rescale observations, and acting and "
                              "learning would apply them in different orders: keep one (state_range: null)")
+        if self.mirror_augmentation and (self.state_range is not None or self.action_range is not None):
+            raise ValueError("mirror_augmentation flips signs, and the memory's range-normalised states and actions "
+                             "(state_range, action_range) are not centred on 0: set both null (obs_normalization "
+                             "rescales where the mirror holds)")
         if self.batch_size > self.buffer_size:
             raise ValueError(f"batch_size ({self.batch_size}) is bigger than buffer_size "
                              f"({self.buffer_size}); lower batch_size or raise buffer_size")

@@ -44,10 +44,13 @@ class Mirror:
         """The batch with its second half mirrored. Sampled transitions are independent, so this is a
         coin per transition with exactly half heads; rewards, flags, weights and slots are mirror-blind."""
         half = len(batch.rewards) // 2
-        mirrored = [np.concatenate([x[:half], mirror(x[half:])])
-                    for x, mirror in ((batch.obs, self.obs), (batch.actions, self.actions),
-                                      (batch.next_obs, self.obs))]
-        return batch._replace(obs=mirrored[0], actions=mirrored[1], next_obs=mirrored[2])
+
+        def second_half_mirrored(x: np.ndarray, mirror: SignedPermutation) -> np.ndarray:
+            return np.concatenate([x[:half], mirror(x[half:])])
+
+        return batch._replace(obs=second_half_mirrored(batch.obs, self.obs),
+                              actions=second_half_mirrored(batch.actions, self.actions),
+                              next_obs=second_half_mirrored(batch.next_obs, self.obs))
 
 
 def joint_mirror(names: list[str], flipped: set[str]) -> SignedPermutation:
@@ -75,12 +78,12 @@ HUMANOID_FLIPPED = {"abdomen_z", "abdomen_x", "shoulder1", "shoulder2"}
 
 def _bullet_humanoid() -> Mirror:
     joints = joint_mirror(HUMANOID_JOINTS, HUMANOID_FLIPPED)
-    head = SignedPermutation(np.arange(8), np.array([1, -1, 1, 1, -1, 1, -1, 1], dtype=np.float32))
+    head_sign = [1, -1, 1, 1, -1, 1, -1, 1]  # the head's 8 entries stay in place
     n = len(HUMANOID_JOINTS)
     # joint j's position and speed sit at 8 + 2j and 9 + 2j, both mirrored as the joint is
     joint_index = (8 + 2 * joints.index[:, None] + np.arange(2)).ravel()
-    obs = SignedPermutation(np.concatenate([head.index, joint_index, [9 + 2 * n, 8 + 2 * n]]),
-                            np.concatenate([head.sign, np.repeat(joints.sign, 2), [1.0, 1.0]]).astype(np.float32))
+    obs = SignedPermutation(np.concatenate([np.arange(8), joint_index, [9 + 2 * n, 8 + 2 * n]]),
+                            np.concatenate([head_sign, np.repeat(joints.sign, 2), [1.0, 1.0]]).astype(np.float32))
     return Mirror(obs, joints)
 
 

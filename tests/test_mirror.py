@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from arise.buffers import Batch
-from arise.config import validate
+from arise.config import read_json, validate
 from arise.envs import make_env
 from arise.errors import ConfigError
-from arise.mirror import HUMANOID_JOINTS, MIRRORS, mirror_for
+from arise.mirror import HUMANOID_JOINTS, MIRRORS, Mirror, mirror_for
 from arise.train import Trainer
 
 HUMANOID = MIRRORS["HumanoidBulletEnv-v0"]
@@ -63,6 +63,17 @@ def test_training_mirrors_half_of_each_batch_and_keeps_symmetric_statistics(tmp_
         np.testing.assert_array_equal(fed.actions, HUMANOID.batch(raw).actions)
     mean = trainer.agent.stats.mean  # fed each state and its mirror: a mirrored state normalises as its image
     np.testing.assert_allclose(HUMANOID.obs(mean), mean, atol=1e-6)
+
+
+def test_a_resume_may_turn_mirroring_on(tmp_path, monkeypatch) -> None:
+    from arise.train import resume, train
+
+    train(validate({**TINY, "mirror_augmentation": False, "save_buffer": True}), tmp_path, "r")
+    mirrored = []
+    monkeypatch.setattr(Mirror, "batch", lambda self, batch: mirrored.append(batch) or batch)
+    resumed = resume(tmp_path / "r", ["epochs=2", "mirror_augmentation=true"])  # not refused
+    assert resumed.history[-1]["step"] == 200 and len(mirrored) == 100  # every update of the resumed epoch
+    assert read_json(tmp_path / "r" / "config.json")["mirror_augmentation"] is True
 
 
 def test_a_body_without_a_mirror_is_refused_before_its_env_is_built(tmp_path, monkeypatch) -> None:

@@ -11,8 +11,10 @@ from arise.algos.td3 import TD3
 from arise.algos.twin_critics import critics_step
 from arise.buffers import Batch
 from arise.config import validate
+from arise.envs import resolve
 from arise.flat import FlatAdam, flat_adam, polyak_update
 from arise.manual import twin_backward, twin_forward
+from arise.mirror import mirror_for
 from arise.nets import TwinQCritic, squash, weighted_mse
 
 from .test_ddpg import ACT, OBS, random_batch
@@ -44,10 +46,22 @@ def sac_by_autograd(agent: SAC, batch: Batch) -> None:
         loss = loss + c * (sum(agent.critic(obs, action.detach())) - sum(agent.critic(obs, actions))).mean()
     agent.critic_optimizer.step(loss)
     agent.critic.requires_grad_(False)
-    agent.actor_optimizer.step((agent.alpha * log_prob - torch.minimum(*agent.critic(obs, action))).mean())
+    agent.actor_optimizer.step((agent.alpha * log_prob - torch.minimum(*agent.critic(obs, action))).mean()
+                               + symmetry_loss(agent, obs))
     agent.critic.requires_grad_(True)
     agent.alpha_optimizer.step(-(agent.log_alpha * (log_prob.detach() + agent.target_entropy)).mean())
     polyak_update(agent.critic, agent.critic_target, agent.config.tau)
+
+
+def symmetry_loss(agent: SAC, obs: torch.Tensor) -> torch.Tensor | float:
+    """symmetry_loss w's term of L_pi, w * mean |mu(s) - M mu(Ms)|^2 (sac.py's docstring); 0 without it."""
+    if not (weight := agent.config.symmetry_loss):
+        return 0.0
+    mirror = mirror_for(resolve(agent.config.env), "symmetry_loss 0")
+    mean, _ = agent.actor(obs)
+    mirrored_mean, _ = agent.actor(torch.from_numpy(mirror.obs(obs.numpy())))
+    gap = mean - mirrored_mean[:, torch.from_numpy(mirror.actions.index)] * torch.from_numpy(mirror.actions.sign)
+    return weight * gap.square().sum(1).mean()
 
 
 def anchored_sac_by_autograd(agent: SAC, batch: Batch) -> None:

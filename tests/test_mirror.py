@@ -41,8 +41,8 @@ def test_batch_mirrors_its_second_half_and_keeps_what_is_mirror_blind() -> None:
 
 
 def test_unknown_body_has_no_mirror() -> None:
-    with pytest.raises(ConfigError, match=r"no left-right mirror is known for Pendulum-v1.*mirror_augmentation false"):
-        mirror_for("Pendulum-v1")
+    with pytest.raises(ConfigError, match=r"no left-right mirror is known for Pendulum-v1.*set the fix"):
+        mirror_for("Pendulum-v1", "the fix")
 
 
 TINY = {"env": "humanoid", "algorithm": "sac", "epochs": 1, "steps": 100, "warm_up": 50, "batch_size": 32,

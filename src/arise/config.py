@@ -101,6 +101,10 @@ class RunConfig(BaseModel):
                                       "et al. 2019); ~0.2 ms an update. Turned on by a resume of a trained humanoid, "
                                       "the critics' loss rose 4.7x within an epoch (the mirrored states were new to "
                                       "them): resume so with critic_loss_limit=0 (docs/results.md).")
+    symmetry_loss: float = Field(0.0, ge=0, description="SAC: weight of a loss on the policy's asymmetry, "
+                                 "mean |mu(s) - M mu(Ms)|^2 with M the body's left-right mirror (Yu, Turk & Liu "
+                                 "2018; humanoid only), so that its walk steps alike with either leg; logged as "
+                                 "train/symmetry_error. 0: none.")
     n_step: int = Field(1, ge=1, le=100, description="n-step returns: each update target sums up to n "
                         "discounted rewards before it bootstraps (1: the papers' one-step target).")
     critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic's weight "
@@ -356,7 +360,7 @@ READ_ONLY_BY = {
     **dict.fromkeys(("epsilon_greedy", "epsilon", "epsilon_decay", "theta", "ou_dt", "dropout"), ("ddpg",)),
     **dict.fromkeys(("policy_delay", "target_noise", "target_noise_clip"), ("td3",)),
     **dict.fromkeys(("initial_alpha", "alpha_learning_rate", "target_entropy", "resume_anchor", "resume_anchor_tau",
-                     "resume_anchor_updates", "critic_conservatism", "resume_conservatism"), ("sac",)),
+                     "resume_anchor_updates", "critic_conservatism", "resume_conservatism", "symmetry_loss"), ("sac",)),
     **dict.fromkeys(("sigma", "noise_decay", "noise_decay_form", "noise_threshold", "initial_noise_scale"),
                     ("ddpg", "td3")),
 }

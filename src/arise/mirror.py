@@ -1,13 +1,15 @@
-"""Left-right mirror symmetry of a body, for mirror augmentation of replay batches.
+"""Left-right mirror symmetry of a body, for mirror augmentation of replay batches and SAC's symmetry loss.
 
 A walker that is its own mirror image across its sagittal plane (the x-z plane it walks along) moves
 the same way from a mirrored state under a mirrored action, and earns the same reward. So every
 stored transition (s, a, r, s') stands for a second one, (Ms, Ma, r, Ms'): feeding both teaches the
 critic and the policy that a right step and a left step are one skill, which favours the symmetric
 gaits these bodies can have (Abdolhosseini et al. 2019, "On Learning Symmetric Locomotion", their
-DUP; Yu, Turk & Liu 2018 for the symmetry loss). A mirror map is a permutation of a vector's entries
-with a sign on each: left and right entries trade places; an entry that measures motion across the
-plane (a lateral velocity, a roll, a twist about the vertical) changes sign.
+DUP). The symmetry loss asks it of the policy directly: pi(s) = M pi(Ms) (Yu, Turk & Liu 2018).
+A mirror map is a permutation of a vector's entries with a sign on each: left and right entries
+trade places; an entry that measures motion across the plane (a lateral velocity, a roll, a twist
+about the vertical) changes sign. Partners share their sign, so each map is its own inverse and its
+own transpose.
 
 The joint signs follow from each hinge's axis a: the mirror of a rotation by q about a is one by q
 about -Ma (an axis is a pseudovector), with M = diag(1, -1, 1). A joint whose mirror partner's axis is
@@ -17,9 +19,11 @@ axis lies in it) flips it. tests/test_mirror.py checks every sign against the si
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from arise.buffers import Batch
 from arise.errors import ConfigError
@@ -33,6 +37,11 @@ class SignedPermutation:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return (x[..., self.index] * self.sign).astype(x.dtype, copy=False)
+
+    def on(self, device: torch.device) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The same map on torch tensors held on `device`."""
+        index, sign = torch.as_tensor(self.index, device=device), torch.as_tensor(self.sign, device=device)
+        return lambda x: x[..., index] * sign.to(x.dtype)
 
 
 @dataclass(frozen=True)
@@ -90,9 +99,9 @@ def _bullet_humanoid() -> Mirror:
 MIRRORS = {"HumanoidBulletEnv-v0": _bullet_humanoid()}
 
 
-def mirror_for(env_id: str) -> Mirror:
-    """The mirror of a Gymnasium id's body, or a ConfigError naming the bodies that have one."""
+def mirror_for(env_id: str, fix: str) -> Mirror:
+    """The mirror of a Gymnasium id's body, or a ConfigError naming the bodies that have one and `fix`,
+    the settings that do without it."""
     if env_id not in MIRRORS:
-        raise ConfigError(f"mirror_augmentation: no left-right mirror is known for {env_id} (known: "
-                          f"{', '.join(MIRRORS)}); set mirror_augmentation false")
+        raise ConfigError(f"no left-right mirror is known for {env_id} (known: {', '.join(MIRRORS)}); set {fix}")
     return MIRRORS[env_id]

@@ -290,7 +290,7 @@ class SquashedGaussianActor(nn.Module):
         std = log_std.exp()
         noise = torch.randn_like(mean)
         action, log_prob = squash(mean, log_std, std, noise)
-        return action, log_prob, (activations, raw_log_std, std, noise, action)
+        return action, log_prob, (activations, raw_log_std, std, noise, action, mean)
 
     def sample_with(self, obs: torch.Tensor, noise: torch.Tensor, low_precision: bool = False) -> torch.Tensor:
         """tanh(mean + std * noise): the action this policy takes where another one drew `noise`."""
@@ -298,17 +298,33 @@ class SquashedGaussianActor(nn.Module):
         return torch.tanh(mean + raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * noise)
 
     def sample_backward(self, trace: tuple, grad_action: torch.Tensor, grad_log_prob: float,
-                        low_precision: bool = False) -> list[torch.Tensor]:
+                        low_precision: bool = False, grad_mean: torch.Tensor | None = None) -> list[torch.Tensor]:
         """Gradients of every parameter, in flat order, of a loss with dLoss/daction = grad_action
-        [B, A] and dLoss/dlog_prob = grad_log_prob for every sample, the noise held fixed."""
-        activations, raw_log_std, std, noise, action = trace
+        [B, A] and dLoss/dlog_prob = grad_log_prob for every sample, the noise held fixed; grad_mean
+        [B, A], when given, is a further term's gradient at the mean itself (pre-tanh)."""
+        activations, raw_log_std, std, noise, action, _ = trace
         # d log_prob / d pre_tanh = 2 tanh(u) (the Jacobian term); d log_prob / d log_std = -1 directly
         grad_pre = grad_action * (1 - action * action) + (2 * grad_log_prob) * action
         in_range = (raw_log_std >= LOG_STD_MIN) & (raw_log_std <= LOG_STD_MAX)  # the clamp passes these
         grad_log_std = (grad_pre * std * noise - grad_log_prob) * in_range
+        return self._heads_backward(activations, grad_pre if grad_mean is None else grad_pre + grad_mean,
+                                    grad_log_std, low_precision)
+
+    def mean_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """The pre-tanh mean, and the activations mean_backward needs."""
+        activations, mean, _ = self._traced_heads(obs, low_precision)
+        return mean, activations
+
+    def mean_backward(self, activations: list[torch.Tensor], grad_mean: torch.Tensor,
+                      low_precision: bool = False) -> list[torch.Tensor]:
+        """Gradients of every parameter, in flat order, of a loss of the pre-tanh mean alone."""
+        return self._heads_backward(activations, grad_mean, torch.zeros_like(grad_mean), low_precision)
+
+    def _heads_backward(self, activations: list[torch.Tensor], grad_mean: torch.Tensor, grad_log_std: torch.Tensor,
+                        low_precision: bool) -> list[torch.Tensor]:
         hidden, head = self.layers(low_precision)
         grads: list[torch.Tensor] = []
-        grad = head_backward(head, activations[-1], torch.cat([grad_pre, grad_log_std], dim=1), grads)
+        grad = head_backward(head, activations[-1], torch.cat([grad_mean, grad_log_std], dim=1), grads)
         relu_stack_backward(hidden, activations, grad, grads, input_columns=None)
         return grads[::-1]
 

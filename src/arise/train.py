@@ -62,7 +62,7 @@ RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_epis
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
 RESUMABLE_LEARNING = {"critic_conservatism", "reward_weights", "training_episode_limit", "actor_learning_rate",
                       "critic_learning_rate", "lr_decay_milestones", "lr_decay_factor", "env_process",
-                      "mirror_augmentation"}
+                      "mirror_augmentation", "symmetry_loss"}
 RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
 DAMAGED_CHECKPOINT_FIX = "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run"
 
@@ -174,7 +174,10 @@ class Trainer:
         self.device = check_device(config)
         configure(config.threads)
         seed_everything(config.seed)
-        self.mirror = mirror_for(resolve(config.env)) if config.mirror_augmentation else None
+        # the symmetry loss mirrors normalised states too: their statistics must be symmetric as well
+        uses_mirror = config.mirror_augmentation or config.symmetry_loss > 0
+        self.mirror = mirror_for(resolve(config.env), "mirror_augmentation false and symmetry_loss 0") \
+            if uses_mirror else None
         self.env = training_env(config.env, in_child=config.env_process)
         self.obs_dim, self.act_dim = space_dims(self.env)
         self.agent = make_algorithm(config.model_copy(update={"device": self.device}), self.obs_dim,
@@ -235,7 +238,8 @@ class Trainer:
                 replace_rows(self.run_dir / name, rows)
         body = metric_names(self.tracker.probe)
         self.metrics = CsvLog(self.run_dir / "metrics.csv", [
-            *EPOCH_FIELDS, *ALGORITHM_FIELDS.get(self.config.algorithm, []), *(f"rollout/{m}" for m in body),
+            *EPOCH_FIELDS, *ALGORITHM_FIELDS.get(self.config.algorithm, []),
+            *(["train/symmetry_error"] if self.config.symmetry_loss > 0 else []), *(f"rollout/{m}" for m in body),
             *(f"eval/{m}" for m in body)])
         self.episode_log = CsvLog(self.run_dir / "episodes.csv", [*EPISODE_FIELDS, *body])
         self.tensorboard = TensorBoardLog(self.run_dir / "tb") if self.config.plot in (
@@ -545,7 +549,7 @@ class Trainer:
     def _update(self, losses: dict[str, float]) -> None:
         """One update from a sampled batch; its losses are added to `losses`."""
         batch = self.memory.samples(self.config.batch_size)
-        if self.mirror is not None:
+        if self.config.mirror_augmentation:
             batch = self.mirror.batch(batch)
         for key, value in self.agent.update(batch).items():
             losses[key] = losses.get(key, 0.0) + value

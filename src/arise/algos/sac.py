@@ -20,6 +20,11 @@ With critic_conservatism c (ours, after CQL, Kumar et al. 2020), each critic's l
 which penalises valuing the policy's actions above the memory's: on a memory-less resume the pull held the
 policy but the critics still ran away on the narrow memory, and this held them (docs/results.md). So while a
 resume's pull lasts, c is at least resume_conservatism.
+
+With symmetry_loss w (Yu, Turk & Liu 2018, on a body with a left-right mirror M of states and actions, mirror.py),
+L_pi gains
+    w * mean_i |mu(s_i) - M mu(M s_i)|^2        (mu: the pre-tanh mean; tanh commutes with M)
+so that the policy's deterministic walk steps with its left leg as it does with its right.
 """
 
 from __future__ import annotations
@@ -33,8 +38,10 @@ import torch
 from arise.algos.twin_critics import critics_step
 from arise.buffers import Batch, as_tensors
 from arise.config import RunConfig
+from arise.envs import resolve
 from arise.flat import FlatAdam, flat_adam, polyak_update, target_copy
 from arise.manual import twin_backward, twin_forward
+from arise.mirror import mirror_for
 from arise.nets import SquashedGaussianActor, TwinQCritic, load_state_dicts, state_dicts
 from arise.noise import schedule_learning_rates
 
@@ -58,6 +65,8 @@ class SAC:
         self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
         self.anchor: SquashedGaussianActor | None = None  # the trailing policy, while a resume's pull lasts
         self.anchor_updates_left = 0
+        mirror = mirror_for(resolve(config.env), "symmetry_loss 0") if config.symmetry_loss > 0 else None
+        self.mirror = None if mirror is None else (mirror.obs.on(self.device), mirror.actions.on(self.device))
         self.begin_epoch(0)
 
     def start_anchor(self, updates: int) -> None:
@@ -131,7 +140,13 @@ class SAC:
         if self.anchor is not None:  # d/da~ of the pull towards the trailing policy, the same noise
             trailing = self.anchor.sample_with(obs, actor_trace[3], low)
             grad_action = grad_action + (2 * self.config.resume_anchor / n) * (action - trailing)
-        self.actor_optimizer.apply(self.actor.sample_backward(actor_trace, grad_action, alpha.item() / n, low))
+        stats, grad_mean = {}, None
+        if self.mirror is not None:
+            grad_mean, mirrored_grads, stats["symmetry_error"] = self._symmetry(obs, actor_trace[5], low)
+        actor_grads = self.actor.sample_backward(actor_trace, grad_action, alpha.item() / n, low, grad_mean)
+        if self.mirror is not None:
+            actor_grads = [g + m for g, m in zip(actor_grads, mirrored_grads, strict=True)]
+        self.actor_optimizer.apply(actor_grads)
         if self.anchor is None:  # eq. 18; held while the pull lasts: it holds the spread too, and alpha fell to ~0
             self.alpha_optimizer.apply([-(log_prob + self.target_entropy).mean().reshape(1)])
 
@@ -142,8 +157,21 @@ class SAC:
             if self.anchor_updates_left == 0:
                 self.stop_anchor()
         actor_loss = (alpha * log_prob - q_policy.amin(0)).mean()
-        values = torch.stack([critic_loss, actor_loss, q[0].mean(), self.alpha[0], -log_prob.mean()]).tolist()
-        return dict(zip(("critic_loss", "actor_loss", "q_mean", "alpha", "entropy"), values, strict=True))
+        values = torch.stack([critic_loss, actor_loss, q[0].mean(), self.alpha[0], -log_prob.mean(),
+                              *stats.values()]).tolist()
+        return dict(zip(("critic_loss", "actor_loss", "q_mean", "alpha", "entropy", *stats), values, strict=True))
+
+    def _symmetry(self, obs: torch.Tensor, mean: torch.Tensor,
+                  low: bool) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
+        """The symmetry loss's gradient at mu(s), its parameter gradients through mu(Ms), and its error
+        mean |mu(s) - M mu(Ms)|^2 (unweighted)."""
+        mirror_obs, mirror_actions = self.mirror
+        mirrored_mean, activations = self.actor.mean_traced(mirror_obs(obs), low)
+        gap = mean - mirror_actions(mirrored_mean)
+        scale = 2 * self.config.symmetry_loss / obs.shape[0]
+        # d/d mu(Ms) is -scale * M^T gap, and M^T = M (mirror.py)
+        mirrored_grads = self.actor.mean_backward(activations, -scale * mirror_actions(gap), low)
+        return scale * gap, mirrored_grads, gap.square().sum(1).mean()
 
     def state_dict(self) -> dict[str, Any]:
         anchor = {} if self.anchor is None else {"anchor": self.anchor.state_dict(),

@@ -50,13 +50,19 @@ TINY = {"env": "humanoid", "algorithm": "sac", "epochs": 1, "steps": 100, "warm_
         "mirror_augmentation": True, "obs_normalization": True}
 
 
-def test_training_mirrors_half_of_each_batch_and_keeps_symmetric_statistics(tmp_path) -> None:
-    trainer = Trainer(validate(TINY), tmp_path / "m")
+def run_recording_batches(trainer: Trainer) -> tuple[list[Batch], list[Batch]]:
+    """Run the trainer; the batches its memory sampled, and those its agent was fed, in order."""
     sampled, updated = [], []
     samples, update = trainer.memory.samples, trainer.agent.update
     trainer.memory.samples = lambda size: sampled.append(samples(size)) or sampled[-1]
     trainer.agent.update = lambda batch: updated.append(batch) or update(batch)
     trainer.run()
+    return sampled, updated
+
+
+def test_training_mirrors_half_of_each_batch_and_keeps_symmetric_statistics(tmp_path) -> None:
+    trainer = Trainer(validate(TINY), tmp_path / "m")
+    sampled, updated = run_recording_batches(trainer)
     assert len(updated) == 51  # steps 50 to 100
     for raw, fed in zip(sampled, updated, strict=True):
         np.testing.assert_array_equal(fed.obs, HUMANOID.batch(raw).obs)

@@ -12,7 +12,7 @@ from arise.mirror import MIRRORS
 from arise.train import Trainer, resume, train
 
 from .test_manual import SMALL, assert_same_networks, sac_by_autograd
-from .test_mirror import TINY
+from .test_mirror import TINY, run_recording_batches
 
 HUMANOID = MIRRORS["HumanoidBulletEnv-v0"]
 OBS, ACT = 44, 17
@@ -71,11 +71,7 @@ def test_the_symmetry_loss_makes_the_policy_mirror_equivariant(weight: float) ->
 def test_training_logs_the_asymmetry_and_keeps_symmetric_statistics(tmp_path) -> None:
     config = validate({**TINY, "mirror_augmentation": False, "symmetry_loss": 1.0})
     trainer = Trainer(config, tmp_path / "s")
-    sampled, updated = [], []
-    samples, update = trainer.memory.samples, trainer.agent.update
-    trainer.memory.samples = lambda size: sampled.append(samples(size)) or sampled[-1]
-    trainer.agent.update = lambda batch: updated.append(batch) or update(batch)
-    trainer.run()
+    sampled, updated = run_recording_batches(trainer)
     assert all(fed is raw for raw, fed in zip(sampled, updated, strict=True))  # the batches are not mirrored
     mean = trainer.agent.stats.mean  # yet the statistics are symmetric: the loss mirrors normalised states
     np.testing.assert_allclose(HUMANOID.obs(mean), mean, atol=1e-6)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Iterator, Sequence
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -237,6 +238,16 @@ class TwinQCritic(nn.Module):
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SAC's usual clamp (Haarnoja et al.'s reference code)
 
 
+class SampleTrace(NamedTuple):
+    """What SquashedGaussianActor.sample_backward needs of a traced sample (and what SAC reuses of it)."""
+    activations: list[torch.Tensor]
+    raw_log_std: torch.Tensor  # before the clamp: its gradient passes only inside the range
+    std: torch.Tensor
+    noise: torch.Tensor
+    action: torch.Tensor
+    mean: torch.Tensor  # pre-tanh
+
+
 class SquashedGaussianActor(nn.Module):
     """SAC's policy: a = tanh(u), u ~ N(mean(s), std(s)); log pi(a|s) includes the tanh Jacobian
     (Haarnoja et al. 2018, appendix C, eq. 21)."""
@@ -283,31 +294,32 @@ class SquashedGaussianActor(nn.Module):
         mean, raw_log_std = head_forward(head, activations[-1]).chunk(2, dim=1)
         return activations, mean, raw_log_std
 
-    def sample_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+    def sample_traced(self, obs: torch.Tensor,
+                      low_precision: bool = False) -> tuple[torch.Tensor, torch.Tensor, SampleTrace]:
         """sample(obs) and what sample_backward needs."""
         activations, mean, raw_log_std = self._traced_heads(obs, low_precision)
         log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         std = log_std.exp()
         noise = torch.randn_like(mean)
         action, log_prob = squash(mean, log_std, std, noise)
-        return action, log_prob, (activations, raw_log_std, std, noise, action, mean)
+        return action, log_prob, SampleTrace(activations, raw_log_std, std, noise, action, mean)
 
     def sample_with(self, obs: torch.Tensor, noise: torch.Tensor, low_precision: bool = False) -> torch.Tensor:
         """tanh(mean + std * noise): the action this policy takes where another one drew `noise`."""
         _, mean, raw_log_std = self._traced_heads(obs, low_precision)
         return torch.tanh(mean + raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * noise)
 
-    def sample_backward(self, trace: tuple, grad_action: torch.Tensor, grad_log_prob: float,
+    def sample_backward(self, trace: SampleTrace, grad_action: torch.Tensor, grad_log_prob: float,
                         low_precision: bool = False, grad_mean: torch.Tensor | None = None) -> list[torch.Tensor]:
         """Gradients of every parameter, in flat order, of a loss with dLoss/daction = grad_action
         [B, A] and dLoss/dlog_prob = grad_log_prob for every sample, the noise held fixed; grad_mean
         [B, A], when given, is a further term's gradient at the mean itself (pre-tanh)."""
-        activations, raw_log_std, std, noise, action, _ = trace
+        action, std = trace.action, trace.std
         # d log_prob / d pre_tanh = 2 tanh(u) (the Jacobian term); d log_prob / d log_std = -1 directly
         grad_pre = grad_action * (1 - action * action) + (2 * grad_log_prob) * action
-        in_range = (raw_log_std >= LOG_STD_MIN) & (raw_log_std <= LOG_STD_MAX)  # the clamp passes these
-        grad_log_std = (grad_pre * std * noise - grad_log_prob) * in_range
-        return self._heads_backward(activations, grad_pre if grad_mean is None else grad_pre + grad_mean,
+        in_range = (trace.raw_log_std >= LOG_STD_MIN) & (trace.raw_log_std <= LOG_STD_MAX)  # the clamp passes these
+        grad_log_std = (grad_pre * std * trace.noise - grad_log_prob) * in_range
+        return self._heads_backward(trace.activations, grad_pre if grad_mean is None else grad_pre + grad_mean,
                                     grad_log_std, low_precision)
 
     def mean_traced(self, obs: torch.Tensor, low_precision: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:

@@ -138,11 +138,11 @@ class SAC:
                                        input_columns=slice(obs.shape[1], None))
         grad_action = grad_action.float()
         if self.anchor is not None:  # d/da~ of the pull towards the trailing policy, the same noise
-            trailing = self.anchor.sample_with(obs, actor_trace[3], low)
+            trailing = self.anchor.sample_with(obs, actor_trace.noise, low)
             grad_action = grad_action + (2 * self.config.resume_anchor / n) * (action - trailing)
         stats, grad_mean = {}, None
         if self.mirror is not None:
-            grad_mean, mirrored_grads, stats["symmetry_error"] = self._symmetry(obs, actor_trace[5], low)
+            grad_mean, mirrored_grads, stats["symmetry_error"] = self._symmetry(obs, actor_trace.mean, low)
         actor_grads = self.actor.sample_backward(actor_trace, grad_action, alpha.item() / n, low, grad_mean)
         if self.mirror is not None:
             actor_grads = [g + m for g, m in zip(actor_grads, mirrored_grads, strict=True)]

@@ -1,12 +1,14 @@
 """Environments: short names for the report's bodies, resolved to real Gymnasium environments.
 
-Any registered Gymnasium id works too. Actions are rescaled at this boundary so that algorithms
-always act in [-1, 1].
+Any registered Gymnasium id works too, and Gymnasium's "package.module:EnvId" for an environment of one's
+own that the module registers when imported (as RL Zoo's --gym-packages). Actions are rescaled at this
+boundary so that algorithms always act in [-1, 1].
 """
 
 from __future__ import annotations
 
 import difflib
+import importlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,6 +51,12 @@ def resolve(name: str) -> str:
     if not isinstance(name, str) or not name.strip():
         raise EnvError(f"an environment is a short name (arise envs) or a Gymnasium id, not {name!r}")
     env_id = REGISTRY[name].env_id if name in REGISTRY else name
+    if ":" in env_id:
+        module, env_id = _import_registering_module(name)
+        if env_id not in gym.registry:
+            raise EnvError(f"unknown environment '{name}': importing {module} registered no '{env_id}' "
+                           f"(gymnasium.register(id='{env_id}', ...) at its top level)")
+        return env_id
     if "Bullet" in env_id:
         _register_pybullet()
     if env_id not in gym.registry:
@@ -57,6 +65,17 @@ def resolve(name: str) -> str:
         hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else "; see `arise envs`"
         raise EnvError(f"unknown environment '{name}'{hint}")
     return env_id
+
+
+def _import_registering_module(name: str) -> tuple[str, str]:
+    """'package.module:EnvId' -> (module, EnvId), the module imported (which registers EnvId)."""
+    module, _, env_id = name.partition(":")
+    try:
+        importlib.import_module(module)
+    except Exception as error:  # a missing module or one that fails on import: either is the user's to mend
+        raise EnvError(f"environment '{name}': cannot import {module} ({type(error).__name__}: {error}); install "
+                       "it, or add its folder to PYTHONPATH") from None
+    return module, env_id
 
 
 def make_env(name: str, render_mode: str | None = None, render_size: int | None = None) -> gym.Env:

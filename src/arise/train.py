@@ -110,7 +110,8 @@ def check_device(config: RunConfig) -> str:
 
 def new_run_dir(config: RunConfig, runs_root: Path, name: str | None) -> Path:
     """A fresh run directory; refuses one that already holds anything."""
-    name = name or f"{config.env}-{config.algorithm}-s{config.seed}-{datetime.now():%Y%m%d-%H%M%S}"
+    env = config.env.rpartition(":")[2].replace("/", "-")  # "module:EnvId" or "Namespace/EnvId": one plain folder
+    name = name or f"{env}-{config.algorithm}-s{config.seed}-{datetime.now():%Y%m%d-%H%M%S}"
     if Path(name).is_absolute() or ".." in Path(name).parts:
         raise ConfigError(f"--name '{name}' leaves the runs directory: give a plain name (use --runs-dir for where)")
     if runs_root.exists() and not runs_root.is_dir():

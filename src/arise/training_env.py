@@ -16,11 +16,12 @@ import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from arise.bodies import BodyProbe, Pose, make_probe
-from arise.envs import make_env
-from arise.errors import SimulatorError
+from arise.envs import REGISTRY, make_env
+from arise.errors import EnvError, SimulatorError
 
 StepResult = tuple[np.ndarray, float, bool, bool, dict[str, Any]]
 
@@ -80,10 +81,26 @@ def _send_error(conn: Connection, error: Exception) -> None:
         conn.send(("error", RuntimeError(f"{type(error).__name__}: {error}")))
 
 
-def _serve(conn: Connection, name: str) -> None:
+def _registration(name: str) -> str:
+    """The Gymnasium registration of `name` as JSON, for a child interpreter that would not know an id
+    its parent registered at run time (a script's gymnasium.register); '' where the child finds it itself."""
+    if name in REGISTRY or ":" in name or "Bullet" in name or name not in gym.registry:
+        return ""  # arise's bodies and "module:EnvId" resolve alike in the child; an unknown id fails there
+    try:
+        return gym.spec(name).to_json()
+    except (ValueError, TypeError):
+        raise EnvError(f"env_process: environment '{name}' is registered with a callable entry point or "
+                       "arguments that a child process cannot rebuild; register it with an entry point string "
+                       "'module:Class', or train with --set env_process=false") from None
+
+
+def _serve(conn: Connection, name: str, registration: str) -> None:
     """The child's loop: one reply per command, ("ok", result) or ("error", exception)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops, then closes us
     try:
+        if registration and name not in gym.registry:
+            spec = gym.envs.registration.EnvSpec.from_json(registration)
+            gym.registry[spec.id] = spec
         env = InProcessEnv(name)
     except Exception as error:  # the parent raises it
         _send_error(conn, error)
@@ -125,11 +142,13 @@ class EnvProcess:
 
     def __init__(self, name: str) -> None:
         self.name = name
+        registration = _registration(name)
         ours, theirs = socket.socketpair()
         with theirs:
             # this interpreter's import path, which its caller may have extended at run time
             path = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
-            self._process = subprocess.Popen([sys.executable, "-m", "arise.training_env", str(theirs.fileno()), name],
+            self._process = subprocess.Popen([sys.executable, "-m", "arise.training_env", str(theirs.fileno()), name,
+                                              registration],
                                              pass_fds=(theirs.fileno(),), env=path)
         self._conn = Connection(ours.detach())
         try:
@@ -205,5 +224,5 @@ def training_env(name: str, in_child: bool) -> InProcessEnv | EnvProcess:
 
 
 
-if __name__ == "__main__":  # the child: python -m arise.training_env FD NAME
-    _serve(Connection(int(sys.argv[1])), sys.argv[2])
+if __name__ == "__main__":  # the child: python -m arise.training_env FD NAME REGISTRATION
+    _serve(Connection(int(sys.argv[1])), sys.argv[2], sys.argv[3])

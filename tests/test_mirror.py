@@ -2,6 +2,7 @@
 mirror image of the original (PyBullet's humanoid, bit for bit while no contact or pile of joint limits
 makes its solver's order show)."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -9,21 +10,33 @@ from arise.buffers import Batch
 from arise.config import read_json, validate
 from arise.envs import make_env
 from arise.errors import ConfigError
-from arise.mirror import HUMANOID_JOINTS, MIRRORS, Mirror, mirror_for
+from arise.mirror import (
+    HUMANOID_JOINTS,
+    MIRRORS,
+    MUJOCO_HUMANOID_ACTUATORS,
+    MUJOCO_HUMANOID_BODIES,
+    Mirror,
+    mirror_for,
+)
 from arise.train import Trainer
 
 HUMANOID = MIRRORS["HumanoidBulletEnv-v0"]
 
 
-def test_mirror_maps_are_involutions_that_move_every_entry_they_should() -> None:
-    rng = np.random.default_rng(0)
-    obs, actions = rng.normal(size=(5, 44)).astype(np.float32), rng.normal(size=(5, 17)).astype(np.float32)
-    np.testing.assert_array_equal(HUMANOID.obs(HUMANOID.obs(obs)), obs)
-    np.testing.assert_array_equal(HUMANOID.actions(HUMANOID.actions(actions)), actions)
-    assert sorted(HUMANOID.obs.index) == list(range(44)) and sorted(HUMANOID.actions.index) == list(range(17))
+def test_the_humanoids_knees_and_feet_trade_places() -> None:
     right_knee, left_knee = HUMANOID_JOINTS.index("right_knee"), HUMANOID_JOINTS.index("left_knee")
     assert HUMANOID.actions.index[right_knee] == left_knee and HUMANOID.actions.sign[right_knee] == 1
-    assert list(HUMANOID.obs.index[42:]) == [43, 42]  # the feet's contacts trade places
+    assert list(HUMANOID.obs.index[42:]) == [43, 42]  # the feet's contacts
+
+
+@pytest.mark.parametrize("env_id", list(MIRRORS))
+def test_every_bodys_mirror_is_a_signed_permutation_and_its_own_inverse(env_id: str) -> None:
+    mirror = MIRRORS[env_id]
+    for part in (mirror.obs, mirror.actions):
+        assert sorted(part.index) == list(range(len(part.index))) and set(np.abs(part.sign)) == {1.0}
+        x = np.random.default_rng(0).normal(size=(3, len(part.index)))
+        np.testing.assert_array_equal(part(part(x)), x)
+        assert np.all(part.sign[part.index] == part.sign)  # partners share their sign: M is its own transpose
 
 
 def test_batch_mirrors_its_second_half_and_keeps_what_is_mirror_blind() -> None:
@@ -132,3 +145,77 @@ def test_humanoid_mirror_is_the_simulators_own_symmetry() -> None:
         assert mirror_reward == pytest.approx(reward, abs=1e-5)
     original.close()
     mirror.close()
+
+
+
+def mujoco_state(env) -> tuple[int, np.ndarray]:
+    """How many leading qpos entries (the position on the floor) the observation skips, and the rest of qpos
+    then qvel: the observation's first entries."""
+    skipped = env.unwrapped.observation_structure["skipped_qpos"]
+    return skipped, np.concatenate([env.unwrapped.data.qpos[skipped:], env.unwrapped.data.qvel])
+
+
+def put_mujoco_body(source, target, mirror: Mirror | None, lift: float = 0.0) -> None:
+    """Put target's body in source's state, or its mirror image, `lift` metres up; its controls too (the
+    observation's actuator forces are theirs)."""
+    skipped, state = mujoco_state(source)
+    floor, ctrl = source.unwrapped.data.qpos[:skipped].copy(), source.unwrapped.data.ctrl.copy()
+    if mirror is not None:  # a 3D body's y flips as a point's does
+        state = state[mirror.obs.index[:len(state)]] * mirror.obs.sign[:len(state)]
+        floor[1:] *= -1
+        ctrl = mirror.actions(ctrl)
+    target.unwrapped.data.ctrl[:] = ctrl
+    nq = source.unwrapped.model.nq
+    qpos = np.concatenate([floor, state[:nq - skipped]])
+    qpos[skipped] += lift  # the height comes first after the floor position
+    target.unwrapped.set_state(qpos, state[nq - skipped:])
+    mujoco.mj_rnePostConstraint(target.unwrapped.model, target.unwrapped.data)  # cfrc_ext, as a step leaves it
+
+
+MUJOCO_NAMES = {"humanoid-mujoco": (HUMANOID_JOINTS, MUJOCO_HUMANOID_ACTUATORS, MUJOCO_HUMANOID_BODIES),
+                "walker2d": (["thigh_joint", "leg_joint", "foot_joint", "thigh_left_joint", "leg_left_joint",
+                              "foot_left_joint"],) * 2 + (["torso", "thigh", "leg", "foot", "thigh_left", "leg_left",
+                                                           "foot_left"],)}
+
+
+def mend_humanoid_xml(env) -> None:
+    """Humanoid-v5's xml breaks its symmetry twice: its right knee has no spring (the left one 1 N m/rad) and
+    its right hip's flexion a lighter armature (0.008 against 0.01). Here both sides get the left's."""
+    model = env.unwrapped.model
+    model.jnt_stiffness[model.joint("right_knee").id] = model.jnt_stiffness[model.joint("left_knee").id]
+    hip = [model.jnt_dofadr[model.joint(f"{side}_hip_y").id] for side in ("right", "left")]
+    model.dof_armature[hip[0]] = model.dof_armature[hip[1]]
+    mujoco.mj_setConst(model, env.unwrapped.data)  # the constraints' weights derive from the armature
+
+
+@pytest.mark.parametrize("name", ["humanoid-mujoco", "walker2d"])
+def test_mujoco_mirrors_are_the_simulators_own_symmetry(name: str) -> None:
+    original, image = make_env(name), make_env(name)
+    if name == "humanoid-mujoco":
+        mend_humanoid_xml(original)
+        mend_humanoid_xml(image)
+    mirror = mirror_for(original.unwrapped.spec.id, "-")
+    model = original.unwrapped.model
+    joints, actuators, bodies = MUJOCO_NAMES[name]  # the mirror's orders are the xml's
+    assert [model.joint(i).name for i in range(model.njnt) if model.jnt_type[i] != 0][-len(joints):] == joints
+    assert [model.joint(model.actuator_trnid[i, 0]).name for i in range(model.nu)] == actuators
+    assert [model.body(i).name for i in range(1, model.nbody)] == bodies
+    rng = np.random.default_rng(0)
+    act = original.action_space.shape[0]
+    # in the air, then on the floor, where the solver meets the contacts in another order
+    for lift, tolerance in ((2.0, 1e-5), (0.0, 1e-3)):
+        original.reset(seed=0)
+        image.reset(seed=1)
+        for _ in range(15):  # away from the reset's pose: every joint moving
+            original.step(rng.uniform(-1, 1, act).astype(np.float32))
+        put_mujoco_body(original, original, None, lift)
+        put_mujoco_body(original, image, mirror)
+        np.testing.assert_allclose(image.unwrapped._get_obs(), mirror.obs(original.unwrapped._get_obs()), atol=1e-9)
+        for _ in range(10):
+            action = rng.uniform(-1, 1, act).astype(np.float32)
+            obs, reward, *_ = original.step(action)
+            image_obs, image_reward, *_ = image.step(mirror.actions(action))
+            np.testing.assert_allclose(image_obs, mirror.obs(obs), atol=tolerance, rtol=tolerance)
+            assert image_reward == pytest.approx(reward, abs=tolerance)
+    original.close()
+    image.close()

@@ -96,15 +96,16 @@ class RunConfig(BaseModel):
                             "that changes epochs re-times the rest of the anneal).")
     per_epsilon: float = Field(1e-6, gt=0, description="PER: added to |TD error| so no priority is 0.")
     mirror_augmentation: bool = Field(False, description="Mirror half of every sampled batch across the body's "
-                                      "sagittal plane (left and right trade places; humanoid only), so a right "
-                                      "step teaches the left one too and symmetric gaits are favoured (Abdolhosseini "
-                                      "et al. 2019); ~0.2 ms an update. Turned on by a resume of a trained humanoid, "
-                                      "the critics' loss rose 4.7x within an epoch (the mirrored states were new to "
-                                      "them): resume so with critic_loss_limit=0 (docs/results.md).")
+                                      "sagittal plane (left and right trade places; humanoid, humanoid-mujoco, "
+                                      "walker2d), so a right step teaches the left one too and symmetric gaits are "
+                                      "favoured (Abdolhosseini et al. 2019); ~0.2 ms an update. Turned on by a "
+                                      "resume of a trained humanoid, the critics' loss rose 4.7x within an epoch "
+                                      "(the mirrored states were new to them): resume so with critic_loss_limit=0 "
+                                      "(docs/results.md).")
     symmetry_loss: float = Field(0.0, ge=0, description="SAC: weight of a loss on the policy's asymmetry, "
                                  "mean |mu(s) - M mu(Ms)|^2 with M the body's left-right mirror (Yu, Turk & Liu "
-                                 "2018; humanoid only), so that its walk steps alike with either leg; logged as "
-                                 "train/symmetry_error. 0: none.")
+                                 "2018; the bodies of mirror_augmentation), so that its walk steps alike with "
+                                 "either leg; logged as train/symmetry_error. 0: none.")
     n_step: int = Field(1, ge=1, le=100, description="n-step returns: each update target sums up to n "
                         "discounted rewards before it bootstraps (1: the papers' one-step target).")
     critic_weight_decay: float = Field(0.0, ge=0, description="L2 weight decay on the critic's weight "

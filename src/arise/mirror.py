@@ -15,6 +15,11 @@ The joint signs follow from each hinge's axis a: the mirror of a rotation by q a
 about -Ma (an axis is a pseudovector), with M = diag(1, -1, 1). A joint whose mirror partner's axis is
 -Ma keeps its angle's sign, one whose partner's axis is Ma (or itself, for a joint on the plane whose
 axis lies in it) flips it. tests/test_mirror.py checks every sign against the simulator.
+
+Maps: PyBullet's humanoid (exact), Gymnasium's Walker2d-v5 (its legs trade places: exact) and Humanoid-v5,
+whose xml is symmetric but for a spring of 1 N m/rad on its left knee alone and a 20 % lighter armature on its
+right hip's flexion: its mirror is that of the body without them, a close stand-in (its actuators give
+80-120 N m).
 """
 
 from __future__ import annotations
@@ -75,28 +80,71 @@ def joint_mirror(names: list[str], flipped: set[str]) -> SignedPermutation:
     return SignedPermutation(np.array(index), np.array(sign, dtype=np.float32))
 
 
-# PyBullet's humanoid (humanoid_symmetric.xml), its observation (WalkerBase.calc_state): height,
-# sin and cos of the angle to the target (on the plane: the sine flips), body-frame velocity x y z,
-# roll, pitch; then each joint's position and speed in turn; then the feet's contacts, right and left.
+def blocks(part: SignedPermutation, entry_signs: list[float]) -> SignedPermutation:
+    """A map of len(part.index) blocks of len(entry_signs) entries each (one block per joint or body): block i is
+    block part.index[i] of the original, its entry k times part.sign[i] * entry_signs[k]."""
+    width = len(entry_signs)
+    return SignedPermutation((width * part.index[:, None] + np.arange(width)).ravel(),
+                             (part.sign[:, None] * np.array(entry_signs, dtype=np.float32)).ravel())
+
+
+def kept(signs: list[float]) -> SignedPermutation:
+    """Entries that stay in place, each times its sign."""
+    return SignedPermutation(np.arange(len(signs)), np.array(signs, dtype=np.float32))
+
+
+def side_by_side(*maps: SignedPermutation) -> SignedPermutation:
+    """One map of a vector made of consecutive slices, each slice mirrored by its own map."""
+    offsets = np.cumsum([0] + [len(m.index) for m in maps[:-1]])
+    return SignedPermutation(np.concatenate([m.index + offset for m, offset in zip(maps, offsets, strict=True)]),
+                             np.concatenate([m.sign for m in maps]).astype(np.float32))
+
+
 HUMANOID_JOINTS = ["abdomen_z", "abdomen_y", "abdomen_x", "right_hip_x", "right_hip_z", "right_hip_y", "right_knee",
                    "left_hip_x", "left_hip_z", "left_hip_y", "left_knee", "right_shoulder1", "right_shoulder2",
                    "right_elbow", "left_shoulder1", "left_shoulder2", "left_elbow"]
-# abdomen z and x turn about axes in the plane; each shoulder's partner axis is its mirror image
+# abdomen z and x turn about axes in the plane; each shoulder's partner axis is its mirror image (both humanoids)
 HUMANOID_FLIPPED = {"abdomen_z", "abdomen_x", "shoulder1", "shoulder2"}
 
 
 def _bullet_humanoid() -> Mirror:
+    """PyBullet's humanoid (humanoid_symmetric.xml), its observation (WalkerBase.calc_state): height, sin and cos
+    of the angle to the target (on the plane: the sine flips), body-frame velocity x y z, roll, pitch; then each
+    joint's position and speed in turn; then the feet's contacts, right and left."""
     joints = joint_mirror(HUMANOID_JOINTS, HUMANOID_FLIPPED)
-    head_sign = [1, -1, 1, 1, -1, 1, -1, 1]  # the head's 8 entries stay in place
-    n = len(HUMANOID_JOINTS)
-    # joint j's position and speed sit at 8 + 2j and 9 + 2j, both mirrored as the joint is
-    joint_index = (8 + 2 * joints.index[:, None] + np.arange(2)).ravel()
-    obs = SignedPermutation(np.concatenate([np.arange(8), joint_index, [9 + 2 * n, 8 + 2 * n]]),
-                            np.concatenate([head_sign, np.repeat(joints.sign, 2), [1.0, 1.0]]).astype(np.float32))
-    return Mirror(obs, joints)
+    feet = SignedPermutation(np.array([1, 0]), np.ones(2, dtype=np.float32))
+    return Mirror(side_by_side(kept([1, -1, 1, 1, -1, 1, -1, 1]), blocks(joints, [1, 1]), feet), joints)
 
 
-MIRRORS = {"HumanoidBulletEnv-v0": _bullet_humanoid()}
+MUJOCO_HUMANOID_BODIES = ["torso", "lwaist", "pelvis", "right_thigh", "right_shin", "right_foot", "left_thigh",
+                          "left_shin", "left_foot", "right_upper_arm", "right_lower_arm", "left_upper_arm",
+                          "left_lower_arm"]
+MUJOCO_HUMANOID_ACTUATORS = ["abdomen_y", "abdomen_z", "abdomen_x", *HUMANOID_JOINTS[3:]]  # its xml's order
+
+
+def _mujoco_humanoid() -> Mirror:
+    """Gymnasium's Humanoid-v5, its default observation: qpos without x and y (height, orientation quaternion
+    w x y z, the joints), qvel (linear and angular velocity, the joints), then per body but the world cinert,
+    cvel, and after the joints' actuator forces, cfrc_ext."""
+    joints = joint_mirror(HUMANOID_JOINTS, HUMANOID_FLIPPED)
+    bodies = joint_mirror(MUJOCO_HUMANOID_BODIES, set())
+    # a rotation's axis is a pseudovector (its x and z flip), a point's or a force's y flips
+    quaternion, velocity = kept([1, 1, -1, 1, -1]), kept([1, -1, 1, -1, 1, -1])
+    inertia = [1, 1, 1, -1, 1, -1, 1, -1, 1, 1]  # I xx yy zz xy xz yz, mass x com offset, mass
+    spatial = [-1, 1, -1, 1, -1, 1]  # (rotation, translation) of cvel, (torque, force) of cfrc_ext
+    obs = side_by_side(quaternion, joints, velocity, joints, blocks(bodies, inertia), blocks(bodies, spatial),
+                       joints, blocks(bodies, spatial))
+    return Mirror(obs, joint_mirror(MUJOCO_HUMANOID_ACTUATORS, HUMANOID_FLIPPED))
+
+
+def _walker2d() -> Mirror:
+    """Gymnasium's Walker2d-v5: a planar body whose two legs do not touch, so trading them is its symmetry (v5
+    gave both feet one friction). Observation: height, pitch, the joints; then velocity x z, pitch rate, the joints."""
+    legs = joint_mirror(["right_thigh", "right_leg", "right_foot", "left_thigh", "left_leg", "left_foot"], set())
+    return Mirror(side_by_side(kept([1, 1]), legs, kept([1, 1, 1]), legs), legs)
+
+
+MIRRORS = {"HumanoidBulletEnv-v0": _bullet_humanoid(), "Humanoid-v5": _mujoco_humanoid(), "Walker2d-v5": _walker2d()}
 
 
 def mirror_for(env_id: str, fix: str) -> Mirror:

@@ -1,6 +1,6 @@
 """Mirror maps: involutions, and true to the simulator: a mirrored state under a mirrored action moves as the
 mirror image of the original (PyBullet's humanoid, bit for bit while no contact or pile of joint limits
-makes its solver's order show)."""
+makes its solver's order show; MuJoCo's Humanoid-v5 and Walker2d-v5 to their solver's tolerance)."""
 
 import mujoco
 import numpy as np
@@ -147,18 +147,12 @@ def test_humanoid_mirror_is_the_simulators_own_symmetry() -> None:
     mirror.close()
 
 
-
-def mujoco_state(env) -> tuple[int, np.ndarray]:
-    """How many leading qpos entries (the position on the floor) the observation skips, and the rest of qpos
-    then qvel: the observation's first entries."""
-    skipped = env.unwrapped.observation_structure["skipped_qpos"]
-    return skipped, np.concatenate([env.unwrapped.data.qpos[skipped:], env.unwrapped.data.qvel])
-
-
 def put_mujoco_body(source, target, mirror: Mirror | None, lift: float = 0.0) -> None:
     """Put target's body in source's state, or its mirror image, `lift` metres up; its controls too (the
-    observation's actuator forces are theirs)."""
-    skipped, state = mujoco_state(source)
+    observation's actuator forces are theirs). The observation starts with qpos, but the position on the floor
+    that it skips, then qvel."""
+    skipped = source.unwrapped.observation_structure["skipped_qpos"]
+    state = np.concatenate([source.unwrapped.data.qpos[skipped:], source.unwrapped.data.qvel])
     floor, ctrl = source.unwrapped.data.qpos[:skipped].copy(), source.unwrapped.data.ctrl.copy()
     if mirror is not None:  # a 3D body's y flips as a point's does
         state = state[mirror.obs.index[:len(state)]] * mirror.obs.sign[:len(state)]

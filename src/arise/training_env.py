@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from arise.bodies import BodyProbe, Pose, make_probe
-from arise.envs import REGISTRY, make_env
+from arise.envs import make_env, resolve
 from arise.errors import EnvError, SimulatorError
 
 StepResult = tuple[np.ndarray, float, bool, bool, dict[str, Any]]
@@ -82,10 +82,11 @@ def _send_error(conn: Connection, error: Exception) -> None:
 
 
 def _registration(name: str) -> str:
-    """The Gymnasium registration of `name` as JSON, for a child interpreter that would not know an id
-    its parent registered at run time (a script's gymnasium.register); '' where the child finds it itself."""
-    if name in REGISTRY or ":" in name or "Bullet" in name or name not in gym.registry:
-        return ""  # arise's bodies and "module:EnvId" resolve alike in the child; an unknown id fails there
+    """The Gymnasium registration of `name` as JSON, for a child interpreter that may not know an id its parent
+    registered at run time (a script's gymnasium.register); '' for a name this process has no spec of (arise's
+    short names, "module:EnvId", an unknown id: the child resolves those alike)."""
+    if name not in gym.registry:
+        return ""
     try:
         return gym.spec(name).to_json()
     except (ValueError, TypeError):
@@ -98,9 +99,12 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
     """The child's loop: one reply per command, ("ok", result) or ("error", exception)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops, then closes us
     try:
-        if registration and name not in gym.registry:
-            spec = gym.envs.registration.EnvSpec.from_json(registration)
-            gym.registry[spec.id] = spec
+        if registration:
+            try:
+                resolve(name)  # registers what arise knows how to (PyBullet's ids)
+            except EnvError:  # an id that only the parent's script registered
+                spec = gym.envs.registration.EnvSpec.from_json(registration)
+                gym.registry[spec.id] = spec
         env = InProcessEnv(name)
     except Exception as error:  # the parent raises it
         _send_error(conn, error)

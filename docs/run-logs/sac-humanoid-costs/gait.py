@@ -6,7 +6,7 @@ python docs/run-logs/sac-humanoid-costs/gait.py RUN_DIR[:CHECKPOINT] [RUN_DIR[:C
 
 The env's joints-at-limit cost is 0.1 per joint past 0.99 of its range, each step; its electricity cost is 8.5 x mean
 |action x joint speed| + 0.425 x mean action² (the joint speeds scaled as the observation scales them), printed
-joint by joint for the six costliest.
+joint by joint for the six costliest. Each joint's mean position over the episode shows the posture.
 """
 
 import sys
@@ -67,6 +67,8 @@ for spec in sys.argv[1:]:
     names = [j.joint_name for j in recorder.robot.ordered_joints]
     print("  share of steps at a limit: " + ", ".join(f"{n} {s:.0%}" for n, s in zip(names, limit.mean(0), strict=True)
                                                     if s >= 0.05))
+    print("  mean position (-1..1 of its range): " + ", ".join(
+        f"{n} {p:+.2f}" for n, p in zip(names, joints[:, :, 0].mean(0), strict=True)))
     electricity = (8.5 * np.abs(a * v) + 0.425 * a**2).mean(0) / len(names)  # the env's cost, joint by joint
     print(f"  electricity cost a step {electricity.sum():.3f}, by joint: " + ", ".join(
         f"{names[i]} {electricity[i]:.3f}" for i in np.argsort(-electricity)[:6]))

@@ -157,7 +157,7 @@ def test_evaluations_log_how_many_episodes_fell(tmp_path, capsys) -> None:
 
 def test_csv_logs_reopened_after_a_kill_never_run_rows_together(tmp_path) -> None:
     from arise.errors import AriseError
-    from arise.log import CsvLog, rows_up_to
+    from arise.log import CsvLog, read_csv, rows_up_to
 
     path = tmp_path / "metrics.csv"
     path.write_text("step,value\n1,0.5\n2,0.")  # killed while writing row 2
@@ -165,6 +165,7 @@ def test_csv_logs_reopened_after_a_kill_never_run_rows_together(tmp_path) -> Non
     log.write({"step": 2, "value": 0.25})
     log.close()
     assert path.read_text() == "step,value\n1,0.5\n2,0.25\n"
+    assert read_csv(str(path)) == {"step": [1, 2], "value": [0.5, 0.25]}  # a path given as text, as a user may
     path.write_text("epoch,st\n")  # a header cut short
     with pytest.raises(AriseError, match="has no step column"):
         rows_up_to(path, "step", 1)

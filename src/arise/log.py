@@ -159,9 +159,10 @@ def _number(path: Path, number: int, column: str, cell: str) -> float:
                          "damaged: repair or remove that line") from None
 
 
-def read_csv(path: Path) -> dict[str, list[float]]:
+def read_csv(path: str | Path) -> dict[str, list[float]]:
     """Columns of a metrics CSV as float lists (NaN where a cell is empty, but for a row's step). A last
     row cut short (a run killed while writing it) is left out; any other damage is a one-line AriseError."""
+    path = Path(path)
     if not path.is_file():
         raise AriseError(f"'{path}' not found: give a run directory that has finished an epoch")
     header, body = whole_rows(path)

@@ -80,6 +80,12 @@ def test_bad_searches_fail_before_any_trial(tmp_path, capsys) -> None:
         load_search(write_search(tmp_path, space=[{"tau": {"low": 0.1, "high": 0.2}}]))
     with pytest.raises(ConfigError, match="name must be a plain directory name"):
         load_search(write_search(tmp_path, name="../elsewhere"))
+    with pytest.raises(ConfigError, match=r"unknown search keys \['spaces'\]; a search has \['base', "):
+        load_search(write_search(tmp_path, spaces={}))
+    run_config = tmp_path / "run-config.json"
+    run_config.write_text(json.dumps({"algorithm": "ddpg", "env": "pendulum", "tau": 0.01}))
+    with pytest.raises(ConfigError, match=r"run-config\.json is a run config, not a search: arise train"):
+        load_search(run_config)
     with pytest.raises(ConfigError, match="both log and step"):
         load_search(write_search(tmp_path, space={"tau": {"low": 0.01, "high": 0.1, "log": True, "step": 0.01}}))
     for pruner, message in (([], "'pruner' must be a JSON object"), ({"startup_trials": "x"}, "must be a whole"),

@@ -326,9 +326,10 @@ def preset_names(kind: str = "config") -> list[str]:
     return sorted(names)
 
 
-def read_json(path: str | Path, kind: str = "config") -> dict[str, Any]:
+def read_json(path: str | Path, kind: str = "config", keys: set[str] | None = None) -> dict[str, Any]:
     """Read a config file, or a preset by name (`ddpg/pendulum`); `kind` ("config", "study" or
-    "search") names the file in errors and which bundled ones to suggest."""
+    "search") names the file in errors and which bundled ones to suggest. With `keys` (a study's or a
+    search's), any other key is refused, and a run's config given in its place is named as one."""
     path = Path(path)
     if not path.exists():
         preset = resources.files(PRESET_PACKAGE).joinpath(f"{path.as_posix().removesuffix('.json')}.json")
@@ -352,6 +353,11 @@ def read_json(path: str | Path, kind: str = "config") -> dict[str, Any]:
                           f"column {error.colno}") from None
     if not isinstance(values, dict):
         raise ConfigError(f"{source} must hold a JSON object of {kind} keys")
+    unknown = set(values) - keys if keys is not None else set()
+    if {"algorithm", "env"} & unknown:  # a run's config: what `arise train` takes
+        raise ConfigError(f"{path} is a run config, not a {kind}: arise train {path}; a {kind} has {sorted(keys)}")
+    if unknown:
+        raise ConfigError(f"{path}: unknown {kind} keys {sorted(unknown)}; a {kind} has {sorted(keys)}")
     return values
 
 

@@ -55,13 +55,7 @@ def _label(values: dict[str, Any]) -> str:
 
 def load_study(path: str | Path) -> Study:
     """Read and expand a study; every run's config is validated before anything runs."""
-    spec = read_json(path, kind="study")
-    unknown = set(spec) - STUDY_KEYS
-    if unknown:
-        if {"algorithm", "env"} & unknown:  # a run's config: what `arise train` takes
-            raise ConfigError(f"{path} is a run config, not a study: arise train {path}; a study has "
-                              f"{sorted(STUDY_KEYS)}")
-        raise ConfigError(f"{path}: unknown study keys {sorted(unknown)}; a study has {sorted(STUDY_KEYS)}")
+    spec = read_json(path, kind="study", keys=STUDY_KEYS)
     if "name" not in spec or "base" not in spec:
         raise ConfigError(f"{path}: a study needs 'name' and 'base' (a preset or config file)")
     check_plain_name(spec["name"], str(path))

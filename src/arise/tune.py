@@ -125,13 +125,7 @@ def _whole_samples(dim: Dimension) -> bool:
 
 def load_search(path: str | Path) -> Search:
     """Read and check a search file; the base config and every range end and choice are validated."""
-    spec = read_json(path, kind="search")
-    unknown = set(spec) - SEARCH_KEYS
-    if unknown:
-        if {"algorithm", "env"} & unknown:  # a run's config: what `arise train` takes
-            raise ConfigError(f"{path} is a run config, not a search: arise train {path}; a search has "
-                              f"{sorted(SEARCH_KEYS)}")
-        raise ConfigError(f"{path}: unknown search keys {sorted(unknown)}; a search has {sorted(SEARCH_KEYS)}")
+    spec = read_json(path, kind="search", keys=SEARCH_KEYS)
     if not {"name", "base", "space"} <= set(spec) or not spec["space"]:
         raise ConfigError(f"{path}: a search needs 'name', 'base' (a preset or config file) and a non-empty 'space'")
     check_plain_name(spec["name"], str(path))

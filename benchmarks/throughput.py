@@ -15,7 +15,8 @@ env step and the action as timed inside it, beside their bare costs. Needs the b
 Cases: ddpg-report (Table 1 on `humanoid`; SB3 has no batch norm and one learning rate, so its nets
 are plain), td3 and sac (their presets on `humanoid-mujoco`), and td3-bf16 / sac-bf16 (the same with
 arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without bfloat16 matrix units), sac-pybullet
-(the SAC preset of the report's body, `humanoid`, as the long runs train it); each
+(the SAC preset of the report's body, `humanoid`), sac-pybullet-symmetric (the same with half of each batch
+mirrored and the symmetry loss at 4, as the mirrored long runs train it: what the two levers cost a step); each
 with `-env-process` appended is the same with arise's `env_process: true` (the env steps in a child process
 on the other core while the update runs; SB3's loop has no such mode). SB3 runs once per preset: a case's
 arise-only overrides leave its run as it is, so twins share its figure.
@@ -41,7 +42,8 @@ from arise.train import Trainer, check_device
 # case: (preset, arise-only overrides); SB3 always runs float32
 CASES = {"ddpg-report": ("ddpg/report", []), "td3": ("td3/humanoid-mujoco", []),
          "sac": ("sac/humanoid-mujoco", []), "td3-bf16": ("td3/humanoid-mujoco", ["precision=bf16"]),
-         "sac-bf16": ("sac/humanoid-mujoco", ["precision=bf16"]), "sac-pybullet": ("sac/humanoid", [])}
+         "sac-bf16": ("sac/humanoid-mujoco", ["precision=bf16"]), "sac-pybullet": ("sac/humanoid", []),
+         "sac-pybullet-symmetric": ("sac/humanoid", ["mirror_augmentation=true", "symmetry_loss=4"])}
 # the same with the env stepped in its own process beside the update (env_process; two cores, one torch thread)
 CASES |= {f"{case}-env-process": (preset, [*overrides, "env_process=true"])
           for case, (preset, overrides) in list(CASES.items())}

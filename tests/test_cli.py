@@ -396,6 +396,11 @@ def test_a_setting_of_another_algorithm_gets_a_note(tmp_path, capsys) -> None:
             "from the config") in out
     code, out, _ = run_cli(["train", "--runs-dir", str(tmp_path), "--name", "s", *TINY], capsys)
     assert code == 0 and "note:" not in out  # the preset itself sets nothing DDPG ignores
+    # a SAC-only setting that would need a mirror: ignored as any other, not a refusal for Pendulum's lack of one
+    code, out, _ = run_cli(["train", "--runs-dir", str(tmp_path), "--name", "t", *TINY, "--set", "symmetry_loss=1"],
+                           capsys)
+    assert code == 0 and "note: DDPG does not read symmetry_loss (a SAC setting)" in out
+    assert "train/symmetry_error" not in (tmp_path / "t" / "metrics.csv").read_text().splitlines()[0]
 
 
 def test_running_out_of_memory_while_loading_is_not_called_a_corrupt_checkpoint(tmp_path, monkeypatch) -> None:

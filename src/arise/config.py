@@ -274,6 +274,11 @@ class RunConfig(BaseModel):
     def torch_device(self) -> str:
         return {"gpu": "cuda"}.get(self.device, self.device)
 
+    @property
+    def trains_symmetry_loss(self) -> bool:
+        """Only SAC reads symmetry_loss (READ_ONLY_BY): elsewhere it asks for no mirror and logs nothing."""
+        return self.algorithm in READ_ONLY_BY["symmetry_loss"] and self.symmetry_loss > 0
+
 
 def _closest(name: str) -> str:
     match = difflib.get_close_matches(name, list(RunConfig.model_fields), n=1, cutoff=0.5)

@@ -176,7 +176,7 @@ class Trainer:
         configure(config.threads)
         seed_everything(config.seed)
         # the symmetry loss mirrors normalised states too: their statistics must be symmetric as well
-        uses_mirror = config.mirror_augmentation or config.symmetry_loss > 0
+        uses_mirror = config.mirror_augmentation or config.trains_symmetry_loss
         self.mirror = mirror_for(resolve(config.env), "mirror_augmentation false and symmetry_loss 0") \
             if uses_mirror else None
         self.env = training_env(config.env, in_child=config.env_process)
@@ -240,7 +240,7 @@ class Trainer:
         body = metric_names(self.tracker.probe)
         self.metrics = CsvLog(self.run_dir / "metrics.csv", [
             *EPOCH_FIELDS, *ALGORITHM_FIELDS.get(self.config.algorithm, []),
-            *(["train/symmetry_error"] if self.config.symmetry_loss > 0 else []), *(f"rollout/{m}" for m in body),
+            *(["train/symmetry_error"] if self.config.trains_symmetry_loss else []), *(f"rollout/{m}" for m in body),
             *(f"eval/{m}" for m in body)])
         self.episode_log = CsvLog(self.run_dir / "episodes.csv", [*EPISODE_FIELDS, *body])
         self.tensorboard = TensorBoardLog(self.run_dir / "tb") if self.config.plot in (

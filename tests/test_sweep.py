@@ -58,6 +58,9 @@ def test_bad_studies_fail_before_running(tmp_path) -> None:
         load_study(str(run_config))
     with pytest.raises(ConfigError, match=r"study '.*' is a directory: give a JSON file"):
         load_study(str(tmp_path))
+    with pytest.raises(ConfigError, match=r"no left-right mirror is known for Pendulum-v1 .*symmetry_loss 0 \(run "
+                       r"mirror_augmentation=true,seed=0\)"):  # a trainer's own check, made before any run trains
+        load_study(write_study(tmp_path, grid={"mirror_augmentation": [False, True]}))
     for base in (5, None, ""):
         with pytest.raises(ConfigError, match="'base' must name a preset or config file"):
             load_study(write_study(tmp_path, base=base))
@@ -267,6 +270,19 @@ def test_a_diverged_run_is_recorded_and_the_sweep_finishes(tmp_path, monkeypatch
     assert "diverged at step 7" in (sweep / study.runs[1].name / "DIVERGED").read_text()
     assert (sweep / "sweep.json").is_file()  # the summary is written: the sweep finished
     assert run_sweep(study, sweep, workers=1) == {study.runs[0].name: "skipped", study.runs[1].name: "diverged"}
+
+
+def test_a_run_that_refuses_to_train_fails_alone_and_is_named_once_the_others_end(tmp_path) -> None:
+    # Pendulum reports no reward components: a run reweighing one refuses in its trainer, after the study loaded
+    study = load_study(write_study(tmp_path, grid={"reward_weights": [{"progress": 2}, {}]}))
+    sweep = tmp_path / "sweep"
+    with pytest.raises(AriseError, match=r'^1 of 2 runs failed \(the others ended, summary written\): '
+                       r'reward_weights=\{"progress":2\},seed=0: reward_weights names progress, not a reward '
+                       r"component of pendulum .*; fix what each names and run the sweep again to train them$"):
+        run_sweep(study, sweep, workers=1)
+    assert read_csv(sweep / study.runs[1].name / "metrics.csv")["step"] == [50, 100]  # the run after it trained
+    with open(sweep / "summary.csv") as summary:
+        assert [row["final_eval"] != "" for row in csv.DictReader(summary)] == [False, True]
 
 
 def test_a_run_another_sweep_is_training_is_left_alone(tmp_path) -> None:

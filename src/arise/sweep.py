@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING, Any
 from arise import checkpoint, runlock
 from arise.config import RunConfig, check_plain_name, is_whole_number, read_json, validate
 from arise.envs import resolve
-from arise.errors import CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
+from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
+from arise.mirror import mirror_for
 
 if TYPE_CHECKING:
     from arise.train import EvaluationCallback
@@ -86,11 +87,14 @@ def load_study(path: str | Path) -> Study:
         for seed in seeds:
             name = f"{group},seed={seed}"
             runs.append(Run(name, group, validate({**base, **overrides, "seed": seed}, source=f"{path} run {name}")))
-    for env in {run.config.env for run in runs}:  # a misspelt env would stop the sweep after the runs before it
+    for env in {run.config.env for run in runs}:  # a misspelt env would fail every run of it, one after another
         try:
             resolve(env)
         except EnvError as error:
             raise ConfigError(f"{path}: {error}") from None
+    for run in runs:  # the body checks a trainer makes before its env is built, as cheap here
+        if run.config.mirror_augmentation or run.config.trains_symmetry_loss:
+            mirror_for(resolve(run.config.env), f"mirror_augmentation false and symmetry_loss 0 (run {run.name})")
     twice = [run.name for i, run in enumerate(runs) if any(run.config == other.config for other in runs[:i])]
     if twice:  # one directory for two runs, and every summary and band counting it twice
         raise ConfigError(f"{path}: the grid gives the same run more than once ({', '.join(twice[:3])}); "
@@ -178,13 +182,25 @@ def execute(run: Run, sweep_dir: str, on_evaluation: EvaluationCallback | None =
     return "trained"
 
 
+def _outcome(run: Run, sweep_dir: str) -> tuple[str, str]:
+    """(execute's outcome, ""), or ("failed", the one-line error) where the run refused to train (its settings on
+    its body, a damaged file of its own): that is the run's fault, and the other runs go on."""
+    try:
+        return execute(run, sweep_dir), ""
+    except AriseError as error:
+        return "failed", str(error)
+
+
 def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None, ray_address: str | None = None
               ) -> dict[str, str]:
-    """Run every unfinished run of the study; returns each run's outcome (trained, resumed, skipped, diverged, busy)."""
+    """Run every unfinished run of the study; returns each run's outcome (trained, resumed, skipped, diverged,
+    busy). Runs that fail with a one-line error do not stop the others: once they all end and the summary is
+    written, one AriseError names each failed run and its error."""
     sweep_dir.mkdir(parents=True, exist_ok=True)
     for run in study.runs:  # an edited study or a damaged checkpoint stops it before any worker trains
         if (sweep_dir / run.name).is_dir():
             status(sweep_dir / run.name, run.config)
+    errors: dict[str, str] = {}  # Ray's trials fail with their own summary (run_on_ray)
     if ray_address is not None:
         from arise.sweep_ray import run_on_ray
 
@@ -192,11 +208,17 @@ def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None, ray_add
     else:
         workers = workers or max(1, min(len(study.runs), os.cpu_count() or 1))
         if workers == 1:
-            outcomes = [execute(run, str(sweep_dir)) for run in study.runs]
+            ended = [_outcome(run, str(sweep_dir)) for run in study.runs]
         else:
             with ProcessPoolExecutor(max_workers=workers) as pool:
-                outcomes = list(pool.map(execute, study.runs, [str(sweep_dir)] * len(study.runs)))
+                ended = list(pool.map(_outcome, study.runs, [str(sweep_dir)] * len(study.runs)))
+        outcomes = [outcome for outcome, _ in ended]
+        errors = {run.name: error for run, (_, error) in zip(study.runs, ended, strict=True) if error}
     write_summary(study, sweep_dir)
+    if errors:
+        raise AriseError(f"{len(errors)} of {len(study.runs)} runs failed (the others ended, summary written): "
+                         + "; ".join(f"{name}: {error}" for name, error in errors.items())
+                         + "; fix what each names and run the sweep again to train them")
     return {run.name: outcome for run, outcome in zip(study.runs, outcomes, strict=True)}
 
 

@@ -82,6 +82,9 @@ def test_bad_searches_fail_before_any_trial(tmp_path, capsys) -> None:
         load_search(write_search(tmp_path, name="../elsewhere"))
     with pytest.raises(ConfigError, match=r"unknown search keys \['spaces'\]; a search has \['base', "):
         load_search(write_search(tmp_path, spaces={}))
+    for base in (5, ["ddpg/pendulum"], " "):
+        with pytest.raises(ConfigError, match=r"search\.json: 'base' must name a preset or config file"):
+            load_search(write_search(tmp_path, base=base))
     run_config = tmp_path / "run-config.json"
     run_config.write_text(json.dumps({"algorithm": "ddpg", "env": "pendulum", "tau": 0.01}))
     with pytest.raises(ConfigError, match=r"run-config\.json is a run config, not a search: arise train"):

@@ -366,6 +366,16 @@ def read_json(path: str | Path, kind: str = "config", keys: set[str] | None = No
     return values
 
 
+def base_with_set(spec: dict[str, Any], source: str | Path) -> dict[str, Any]:
+    """A study's or a search's run config: its 'base' (a preset or config file) with its 'set' (a JSON object,
+    checked by the caller) over it."""
+    base = spec["base"]
+    if not isinstance(base, str) or not base.strip():
+        raise ConfigError(f"{source}: 'base' must name a preset or config file, e.g. \"ddpg/pendulum\" "
+                          f"(got {base!r})")
+    return {**read_json(base), **spec.get("set", {})}
+
+
 # Keys only some algorithms read (batch norm, noise_type and final_layer_init are left out: the other
 # algorithms' presets set them to what those algorithms do anyway)
 READ_ONLY_BY = {

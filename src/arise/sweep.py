@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from arise import checkpoint, runlock
-from arise.config import RunConfig, check_plain_name, is_whole_number, read_json, validate
+from arise.config import RunConfig, base_with_set, check_plain_name, is_whole_number, read_json, validate
 from arise.envs import resolve
 from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
 from arise.mirror import mirror_for
@@ -60,9 +60,6 @@ def load_study(path: str | Path) -> Study:
     if "name" not in spec or "base" not in spec:
         raise ConfigError(f"{path}: a study needs 'name' and 'base' (a preset or config file)")
     check_plain_name(spec["name"], str(path))
-    if not isinstance(spec["base"], str) or not spec["base"].strip():
-        raise ConfigError(f"{path}: 'base' must name a preset or config file, e.g. \"ddpg/pendulum\" "
-                          f"(got {spec['base']!r})")
     seeds = spec.get("seeds", [0])
     if is_whole_number(seeds) and seeds >= 1:
         seeds = list(range(seeds))
@@ -79,7 +76,7 @@ def load_study(path: str | Path) -> Study:
         raise ConfigError(f"{path}: give seeds in 'seeds', not as a 'seed' in 'grid' or 'set'")
     if any(not isinstance(v, list) or not v for v in grid.values()):
         raise ConfigError(f"{path}: every grid entry must be a non-empty list of values")
-    base = {**read_json(spec["base"]), **spec.get("set", {})}
+    base = base_with_set(spec, path)
     runs = []
     for combination in itertools.product(*grid.values()):
         overrides = dict(zip(grid, combination, strict=True))

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from arise.config import RunConfig, check_plain_name, dump, is_whole_number, read_json, validate
+from arise.config import RunConfig, base_with_set, check_plain_name, dump, is_whole_number, read_json, validate
 from arise.errors import AriseError, ConfigError
 from arise.evaluate import Evaluation
 
@@ -149,7 +149,7 @@ def load_search(path: str | Path) -> Search:
         if not is_whole_number(value) or value < 0:
             raise ConfigError(f"{path}: pruner {key} must be a whole number >= 0 (got {value!r})")
     space = [_dimension(name, s, str(path)) for name, s in spec["space"].items()]
-    search = Search(spec["name"], {**read_json(spec["base"]), **spec.get("set", {})}, space,
+    search = Search(spec["name"], base_with_set(spec, path), space,
                     int(spec.get("trials", 20)), objective, int(spec.get("seed", 0)),
                     int(pruner.get("startup_trials", 5)), int(pruner.get("warmup_evaluations", 1)))
     search.config({})

@@ -7,14 +7,13 @@ checkpoint from elsewhere cannot run code.
 from __future__ import annotations
 
 import errno
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from arise.durable import write_atomically
 from arise.errors import CheckpointError
 
 FORMAT_VERSION = 1
@@ -28,22 +27,7 @@ TRAINING_KEYS = (*ACTING_KEYS, "epoch", "step", "episodes", "progress", "rng")  
 
 def save(payload: dict[str, Any], path: Path) -> None:
     """Write so that a kill at any moment leaves either the old file or the new one, whole."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save({"format": FORMAT_VERSION, **payload}, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)  # make the rename itself durable
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    write_atomically(path, lambda handle: torch.save({"format": FORMAT_VERSION, **payload}, handle))
 
 
 def resolve(path: str | Path, which: str = LATEST) -> Path:

@@ -16,6 +16,7 @@ from typing import Any, Literal, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from arise.durable import write_atomically
 from arise.errors import ConfigError
 
 PRESET_PACKAGE = "arise.presets"
@@ -441,7 +442,9 @@ def load(path: str | Path | dict[str, Any] | None = None, overrides: list[str] |
 
 
 def dump(config: RunConfig, path: Path) -> None:
-    path.write_text(json.dumps(config.model_dump(), indent=2) + "\n")
+    """Rewritten on every resume, and a resume reads it first: a kill while it is written must not damage it."""
+    text = json.dumps(config.model_dump(), indent=2) + "\n"
+    write_atomically(path, lambda handle: handle.write(text.encode("utf-8")))
 
 
 _BOUNDS = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<", "min_length": "length >="}

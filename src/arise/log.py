@@ -9,10 +9,10 @@ import csv
 import io
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
+from arise.durable import write_atomically
 from arise.errors import AriseError
 
 EPOCH_FIELDS = [
@@ -143,12 +143,9 @@ def _return(path: Path, number: int, column: str, cell: str) -> float:
 
 def replace_rows(path: Path, rows: list[list[str]]) -> None:
     """Rewrite a CSV so that a kill or power loss leaves the old file or the new one, whole."""
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as handle:
-        csv.writer(handle).writerows(rows)
-        handle.flush()
-        os.fsync(handle.fileno())
-    tmp.replace(path)
+    text = io.StringIO(newline="")
+    csv.writer(text).writerows(rows)
+    write_atomically(path, lambda handle: handle.write(text.getvalue().encode("utf-8")))
 
 
 def _number(path: Path, number: int, column: str, cell: str) -> float:

@@ -178,8 +178,9 @@ class RunConfig(BaseModel):
                               "updates, so that on two cores the simulator's step hides behind the update; "
                               "each action then comes from the policy one update behind (the last step of an "
                               "epoch waits for its update). Evaluations stay in this process. The child "
-                              "builds the env by name: an id that your own code registers at run time is "
-                              "unknown there.")
+                              "builds the env by name; an id your own code registered at run time goes along "
+                              "as its registration, unless its entry point is a callable (register it as a "
+                              "'module:Class' string).")
     precision: Literal["fp32", "bf16"] = Field(
         "fp32", description="bf16 (td3, sac): hidden layers multiply in bfloat16 during updates (AMX / AVX-512 "
         "BF16 CPUs: ~3x faster matrix products); weights, optimiser, output layers, losses and acting stay "

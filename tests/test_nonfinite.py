@@ -11,7 +11,7 @@ from arise import checkpoint
 from arise.cli import EXIT_USER_ERROR, main
 from arise.config import validate
 from arise.errors import CheckpointError, DivergedError, SimulatorError
-from arise.evaluate import EVAL_SEED_OFFSET
+from arise.evaluate import EVAL_SEED_OFFSET, load_agent
 from arise.log import read_csv
 from arise.train import Trainer, resume
 
@@ -230,8 +230,8 @@ def test_an_evaluation_episode_that_is_not_finite_stops_with_the_simulator_named
     _, agent = load_agent(run_dir)
     env = make_env(RESET_IDS[1])
     try:
-        with pytest.raises(SimulatorError, match=r"InfOnResetPendulum1-v0 returned a non-finite observation or "
-                                                 r"reward on reset of the evaluation episode with seed 10000"):
+        with pytest.raises(SimulatorError, match=r"InfOnResetPendulum1-v0 returned a non-finite observation "
+                                                 r"\(dims \[0\]\) on reset of the evaluation episode with seed 10000"):
             evaluate(agent, env, 1, seed=0)
     finally:
         env.close()
@@ -267,6 +267,17 @@ def test_the_random_benchmark_and_exploration_stop_at_a_non_finite_step_with_one
         assert f"{FAULTY_ID} returned a non-finite observation (dims [1]) at step 40 of the random episode" in err
         assert err.count("\n") == 1
         assert not (tmp_path / command / "random.json").exists()  # no averages of NaN written
+
+
+def test_a_recording_stops_at_a_non_finite_step_and_writes_no_video(tmp_path) -> None:
+    from arise.video import record_episode
+
+    run_dir = Trainer(validate({**TINY, "env": "Pendulum-v1", "epochs": 1}), tmp_path / "run").run().run_dir
+    _, agent = load_agent(run_dir)
+    with pytest.raises(SimulatorError, match=f"{FAULTY_ID} returned a non-finite observation \\(dims \\[1\\]\\) "
+                                             "at step 40 of the recorded episode with seed 10000"):
+        record_episode(agent, FAULTY_ID, tmp_path / "episode.gif", seed=0, size=64)
+    assert not (tmp_path / "episode.gif").exists()  # not a video of NaN states
 
 
 def test_a_stop_at_a_bad_reset_resumes_exactly_after_it(tmp_path) -> None:

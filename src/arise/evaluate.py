@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -17,6 +19,14 @@ from arise.errors import AriseError, CheckpointError, SimulatorError
 from arise.policy import POLICY_KIND, acting_state
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use their own seeds, the same at every evaluation
+
+
+class Actor(Protocol):
+    """What an episode asks of whatever acts in it: an Algorithm, or the random benchmark's uniform actions."""
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray: ...
+
+    def reset_noise(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -63,31 +73,39 @@ class Evaluation:
         return text + (f", distance {distance:.2f} m)" if distance is not None else ")")
 
 
-def _check_finite(env: gym.Env, obs: np.ndarray, reward: float, seed: int, when: str) -> None:
-    """An evaluation episode is scored whole or not at all: NaN/inf from the simulator stops it."""
-    if nonfinite_field(obs, reward) is not None:
+def _check_finite(env: gym.Env, obs: np.ndarray, reward: float, seed: int, when: str, kind: str) -> None:
+    """An episode is scored whole or not at all: NaN/inf from the simulator stops it."""
+    if (field_name := nonfinite_field(obs, reward)) is not None:
         name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
-        raise SimulatorError(f"{name} returned a non-finite observation or reward {when} of the evaluation episode "
-                             f"with seed {seed}: it cannot be scored; evaluate with another --seed, or check the "
-                             "simulator")
+        raise SimulatorError(f"{name} returned a non-finite {field_name} {when} of the {kind} episode with seed "
+                             f"{seed}: it cannot be scored; try another --seed, or check the simulator")
 
 
-def run_episode(agent: Algorithm, env: gym.Env, seed: int, tracker: EpisodeTracker | None = None) -> Episode:
-    """One deterministic episode (the policy's mean action, no exploration)."""
+def run_episode(agent: Actor, env: gym.Env, seed: int, tracker: EpisodeTracker | None = None, *,
+                kind: str = "evaluation", max_steps: int | None = None,
+                on_step: Callable[[int, np.ndarray], object] | None = None) -> Episode:
+    """One episode of the agent's actions without exploration (the policy's mean). `on_step(steps, obs)` is
+    called after the reset (steps 0) and after every step (a recording renders there); `max_steps` cuts the
+    episode short."""
     tracker = tracker or EpisodeTracker(None)
     obs, _ = env.reset(seed=seed)
-    _check_finite(env, obs, 0.0, seed, "on reset")
+    _check_finite(env, obs, 0.0, seed, "on reset", kind)
     agent.reset_noise()
     tracker.start()
-    total, length = 0.0, 0
-    while True:
+    if on_step is not None:
+        on_step(0, obs)
+    total, length, terminated = 0.0, 0, False
+    while max_steps is None or length < max_steps:
         obs, reward, terminated, truncated, info = env.step(agent.act(obs, explore=False))
-        _check_finite(env, obs, reward, seed, f"at step {length + 1}")
+        _check_finite(env, obs, reward, seed, f"at step {length + 1}", kind)
         total += float(reward)
         length += 1
         tracker.step(info)
+        if on_step is not None:
+            on_step(length, obs)
         if terminated or truncated:
-            return Episode(total, length, bool(terminated), tracker.finish())
+            break
+    return Episode(total, length, bool(terminated), tracker.finish())
 
 
 def evaluate(agent: Algorithm, env: gym.Env, episodes: int, seed: int,

@@ -9,11 +9,12 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 from arise.bodies import EpisodeTracker, make_probe
-from arise.envs import make_env, nonfinite_field
-from arise.errors import SimulatorError
+from arise.envs import make_env
+from arise.evaluate import run_episode
 
 
 @dataclass(frozen=True)
@@ -25,33 +26,33 @@ class RandomEpisode:
     metrics: dict[str, float]
 
 
+class UniformActions:
+    """Uniform random actions from the env's own (seeded) action space, as an Actor for run_episode."""
+
+    def __init__(self, env: gym.Env) -> None:
+        self.action_space = env.action_space
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        return self.action_space.sample()
+
+    def reset_noise(self) -> None:
+        pass
+
+
 def random_episodes(env_name: str, episodes: int, seed: int) -> Iterator[RandomEpisode]:
+    """Episodes of uniform random actions, seeds seed, seed + 1, ...; NaN/inf from the simulator stops them
+    (it would turn every average into NaN)."""
     env = make_env(env_name)
     env.action_space.seed(seed)
-    tracker = EpisodeTracker(make_probe(env))
+    actions, tracker = UniformActions(env), EpisodeTracker(make_probe(env))
     try:
         for i in range(episodes):
-            obs, _ = env.reset(seed=seed + i)
-            _check_finite(env_name, obs, 0.0, seed + i, 0)
-            tracker.start()
-            seen, total, done, terminated = [obs], 0.0, False, False
-            while not done:
-                obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-                _check_finite(env_name, obs, reward, seed + i, len(seen))
-                tracker.step(info)
-                seen.append(obs)
-                total += float(reward)
-                done = terminated or truncated
-            yield RandomEpisode(total, len(seen) - 1, bool(terminated), np.asarray(seen), tracker.finish())
+            seen: list[np.ndarray] = []
+            episode = run_episode(actions, env, seed + i, tracker, kind="random",
+                                  on_step=lambda _, obs, seen=seen: seen.append(obs))
+            yield RandomEpisode(episode.reward, episode.length, episode.terminated, np.asarray(seen), episode.metrics)
     finally:
         env.close()
-
-
-def _check_finite(env_name: str, obs: np.ndarray, reward: float, seed: int, step: int) -> None:
-    """A random episode is counted whole or not at all: NaN/inf would turn every average into NaN."""
-    if (field := nonfinite_field(obs, reward)) is not None:
-        raise SimulatorError(f"{env_name} returned a non-finite {field} at step {step} of the random episode with "
-                             f"seed {seed}: it cannot be counted; try another --seed, or check the simulator")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from arise.algos import Algorithm
 from arise.bodies import EpisodeTracker, make_probe
 from arise.envs import cheap_rendering, follow_body, make_env
 from arise.errors import AriseError
-from arise.evaluate import EVAL_SEED_OFFSET
+from arise.evaluate import EVAL_SEED_OFFSET, run_episode
 
 FORMATS = (".gif", ".mp4")
 
@@ -48,29 +48,22 @@ def record_episode(agent: Algorithm, env_name: str, out: Path, seed: int, fps: i
     env = make_env(env_name, render_mode="rgb_array", render_size=size)
     if size is not None:  # a small GIF: fast frames matter more than shadows
         cheap_rendering(env)
-    tracker = EpisodeTracker(make_probe(env))
+    frames: list[np.ndarray] = []
+
+    def film(steps: int, _: np.ndarray) -> None:  # the reset's frame, then every frame_skip-th step's
+        if steps == 0:
+            env.render()  # creates the renderer, whose camera follow_body then moves
+        if steps % frame_skip == 0:
+            follow_body(env)
+            frames.append(env.render())
+
     try:
-        obs, _ = env.reset(seed=seed + EVAL_SEED_OFFSET)
-        agent.reset_noise()
-        tracker.start()
-        env.render()  # creates the renderer, whose camera follow_body then moves
-        follow_body(env)
-        frames = [env.render()]
-        total, length, terminated = 0.0, 0, False
-        for _ in range(max_steps):
-            obs, reward, terminated, truncated, info = env.step(agent.act(obs, explore=False))
-            tracker.step(info)
-            total += float(reward)
-            length += 1
-            if length % frame_skip == 0:
-                follow_body(env)
-                frames.append(env.render())
-            if terminated or truncated:
-                break
+        episode = run_episode(agent, env, seed + EVAL_SEED_OFFSET, EpisodeTracker(make_probe(env)),
+                              kind="recorded", max_steps=max_steps, on_step=film)
     finally:
         env.close()
     write_frames([np.asarray(f) for f in frames if f is not None], out, fps, size)
-    return Recording(out, total, length, bool(terminated), tracker.finish())
+    return Recording(out, episode.reward, episode.length, episode.terminated, episode.metrics)
 
 
 def write_frames(frames: list[np.ndarray], out: Path, fps: int, size: int | None = None) -> None:

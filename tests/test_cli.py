@@ -401,6 +401,13 @@ def test_a_setting_of_another_algorithm_gets_a_note(tmp_path, capsys) -> None:
                            capsys)
     assert code == 0 and "note: DDPG does not read symmetry_loss (a SAC setting)" in out
     assert "train/symmetry_error" not in (tmp_path / "t" / "metrics.csv").read_text().splitlines()[0]
+    # batch norm is DDPG's: asked of SAC it is noted; SAC's presets, which switch it off, are not
+    code, out, _ = run_cli(["train", "sac/pendulum", "--runs-dir", str(tmp_path), "--name", "u", *TINY, "--set",
+                            "actor_batch_norm=true", "--set", "final_layer_init=0.1"], capsys)
+    assert code == 0 and ("note: SAC does not read actor_batch_norm (a DDPG setting), final_layer_init (a DDPG/TD3 "
+                          "setting); remove them from the config") in out
+    code, out, _ = run_cli(["train", "sac/pendulum", "--runs-dir", str(tmp_path), "--name", "v", *TINY], capsys)
+    assert code == 0 and "note:" not in out
 
 
 def test_running_out_of_memory_while_loading_is_not_called_a_corrupt_checkpoint(tmp_path, monkeypatch) -> None:

@@ -59,11 +59,18 @@ def test_unknown_key_names_the_closest_valid_one() -> None:
     ({"reward_weights": {"progress": True}}, "progress: a weight is a finite number, got true"),
     ({"reward_weights": {"progress": float("nan")}}, "progress: a weight is a finite number, got NaN"),
     ({"reward_weights": [2]}, "reward_weights: Input should be a valid dictionary"),
+    ({"critic_layers": [64]}, "DDPG's critic needs two hidden layers at least"),  # the default algorithm is ddpg
+    ({"critic_layers": []}, "critic_layers: List should have at least 1 item"),
 ])
 def test_bad_values_fail_with_one_line(values: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message) as error:
         validate(values)
     assert "\n" not in str(error.value)
+
+
+def test_a_one_layer_critic_is_td3s_and_sacs_to_have() -> None:  # their action enters with the state
+    for algorithm in ("td3", "sac"):
+        assert validate({"algorithm": algorithm, "critic_layers": [64]}).critic_layers == [64]
 
 
 def test_non_json_and_non_object_configs(tmp_path) -> None:

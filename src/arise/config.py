@@ -46,10 +46,10 @@ class RunConfig(BaseModel):
     batch_size: int = Field(64, ge=1, description="Transitions sampled from memory per update.")
     warm_up: int = Field(64, ge=0, description="Environment steps before the first update.")
     actor_layers: list[int] = Field([400, 300], min_length=1, description="Actor hidden sizes.")
-    critic_layers: list[int] = Field([400, 300], min_length=2, description="Critic hidden sizes; "
-                                     "the action enters before the last one.")
-    actor_batch_norm: bool = Field(True, description="Batch norm after each actor hidden layer.")
-    critic_batch_norm: bool = Field(True, description="Batch norm after the critic's state layers.")
+    critic_layers: list[int] = Field([400, 300], min_length=1, description="Critic hidden sizes; DDPG's action "
+                                     "enters before the last one (so it needs two), TD3's and SAC's with the state.")
+    actor_batch_norm: bool = Field(True, description="DDPG: batch norm after each actor hidden layer.")
+    critic_batch_norm: bool = Field(True, description="DDPG: batch norm after the critic's state layers.")
     actor_learning_rate: float = Field(1e-4, gt=0, le=1, description="Adam step size, actor.")
     critic_learning_rate: float = Field(1e-3, gt=0, le=1, description="Adam step size, critic.")
     gamma: float = Field(0.99, ge=0, le=1, description="Discount factor.")
@@ -241,6 +241,9 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> RunConfig:
+        if self.algorithm == "ddpg" and len(self.critic_layers) < 2:
+            raise ValueError("critic_layers: DDPG's critic needs two hidden layers at least (its action enters "
+                             f"before the last one), got {self.critic_layers}")
         if self.algorithm == "ddpg" and self.batch_size < 2 and (self.actor_batch_norm or self.critic_batch_norm):
             raise ValueError("batch norm needs batch_size >= 2 (one transition has no batch statistics); "
                              "raise batch_size or set actor_batch_norm and critic_batch_norm false")
@@ -378,24 +381,27 @@ def base_with_set(spec: dict[str, Any], source: str | Path) -> dict[str, Any]:
     return {**read_json(base), **spec.get("set", {})}
 
 
-# Keys only some algorithms read (batch norm, noise_type and final_layer_init are left out: the other
-# algorithms' presets set them to what those algorithms do anyway)
+# Keys only some algorithms read (noise_type is left out: SAC's presets leave it at its default)
 READ_ONLY_BY = {
-    **dict.fromkeys(("epsilon_greedy", "epsilon", "epsilon_decay", "theta", "ou_dt", "dropout"), ("ddpg",)),
+    **dict.fromkeys(("epsilon_greedy", "epsilon", "epsilon_decay", "theta", "ou_dt", "dropout", "actor_batch_norm",
+                     "critic_batch_norm"), ("ddpg",)),
     **dict.fromkeys(("policy_delay", "target_noise", "target_noise_clip"), ("td3",)),
     **dict.fromkeys(("initial_alpha", "alpha_learning_rate", "target_entropy", "resume_anchor", "resume_anchor_tau",
                      "resume_anchor_updates", "critic_conservatism", "resume_conservatism", "symmetry_loss"), ("sac",)),
-    **dict.fromkeys(("sigma", "noise_decay", "noise_decay_form", "noise_threshold", "initial_noise_scale"),
-                    ("ddpg", "td3")),
+    **dict.fromkeys(("sigma", "noise_decay", "noise_decay_form", "noise_threshold", "initial_noise_scale",
+                     "final_layer_init"), ("ddpg", "td3")),
 }
+# What the algorithms that do not read a key do anyway, where that is not the key's default (the report's DDPG):
+# the other algorithms' presets say so, and saying so is no slip
+WITHOUT_IT = {"actor_batch_norm": False, "critic_batch_norm": False, "final_layer_init": None}
 
 
 def ignored_keys(config: RunConfig) -> list[str]:
-    """Keys the config sets away from their defaults that its algorithm never reads (a slip: a TD3
-    setting in a SAC config does nothing)."""
+    """Keys the config sets to something its algorithm never does (a slip: a TD3 setting in a SAC config, batch
+    norm asked of SAC, do nothing)."""
     given = sorted(config.model_fields_set & READ_ONLY_BY.keys())
     return [key for key in given if config.algorithm not in READ_ONLY_BY[key]
-            and getattr(config, key) != RunConfig.model_fields[key].default]
+            and getattr(config, key) != WITHOUT_IT.get(key, RunConfig.model_fields[key].default)]
 
 
 def is_whole_number(value: Any) -> bool:

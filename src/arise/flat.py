@@ -146,15 +146,10 @@ class FlatAdam:
 @torch.no_grad()
 def polyak_update(source: nn.Module, target: nn.Module, tau: float) -> None:
     """target <- tau * source + (1 - tau) * target, for parameters and floating buffers
-    (batch-norm running statistics); integer buffers (batch counts) are copied."""
-    source_flat, target_flat = getattr(source, "flat_parameters", None), getattr(target, "flat_parameters", None)
-    if source_flat is not None and target_flat is not None:
-        target_flat.lerp_(source_flat, tau)
-    else:
-        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
-    target_buffers = target.flat_buffers if hasattr(target, "flat_buffers") else list(target.buffers())
-    source_buffers = source.flat_buffers if hasattr(source, "flat_buffers") else list(source.buffers())
-    for target_buffer, source_buffer in zip(target_buffers, source_buffers, strict=True):
+    (batch-norm running statistics); integer buffers (batch counts) are copied. Both nets are flattened
+    (flat_adam, target_copy): one lerp over each's single parameter tensor."""
+    target.flat_parameters.lerp_(source.flat_parameters, tau)
+    for target_buffer, source_buffer in zip(target.flat_buffers, source.flat_buffers, strict=True):
         if target_buffer.dtype.is_floating_point:
             target_buffer.lerp_(source_buffer, tau)
         else:

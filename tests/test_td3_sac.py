@@ -105,7 +105,7 @@ def test_solves_pendulum_within_20k_steps(tmp_path, monkeypatch, algorithm: str,
     config = load(f"{algorithm}/pendulum", ["plot=none", "seed=0", f"precision={precision}"])
     result = train(config, tmp_path, algorithm)
     assert config.total_steps <= 20_000
-    assert result.best_eval >= -200.0, [round(e.mean) for _, e in result.evaluations]
+    assert result.best_mean_return >= -200.0, [round(e.mean) for _, e in result.evaluations]
     assert result.evaluations[-1][1].mean >= -250.0
 
 

@@ -90,7 +90,9 @@ class TrainResult:
     evaluations: list[tuple[int, Evaluation]] = field(default_factory=list)  # (env step, result)
 
     @property
-    def best_eval(self) -> float:
+    def best_mean_return(self) -> float:
+        """The best mean return of this call's evaluations (a resume's own only; best.pt's score, over the
+        whole run and its held-out episodes, is the checkpoint's best_eval)."""
         return max((e.mean for _, e in self.evaluations), default=float("-inf"))
 
 
@@ -530,7 +532,7 @@ class Trainer:
                 row.update(self._evaluate(epoch))
             self._log(row)
             self.nonfinite_logged = self.guard.count
-            progress.update(c.steps)
+            progress.update(epoch_steps)  # a resume's first epoch may be part of one
             progress.set_postfix(ret=f"{row['rollout/average_reward']:.1f}", sps=f"{row['time/sps']:.0f}",
                                  refresh=False)
             if (epoch + 1) % c.checkpoint_interval == 0 or last:

@@ -75,6 +75,18 @@ def test_a_child_that_dies_stops_the_run_with_its_checkpoint_kept(tmp_path) -> N
     assert resumed.history[-1]["step"] == 400
 
 
+def test_a_run_refused_after_its_env_is_built_leaves_no_child_process(tmp_path, monkeypatch) -> None:
+    import arise.train
+    from arise.errors import ConfigError
+
+    built = []
+    monkeypatch.setattr(arise.train, "training_env", lambda name, in_child: built.append(EnvProcess(name)) or built[-1])
+    config = validate({**BASE, "env_process": True, "reward_weights": {"progress": 2}})  # Pendulum has no components
+    with pytest.raises(ConfigError, match="reward_weights names progress, not a reward component of pendulum"):
+        Trainer(config, tmp_path / "refused")
+    assert len(built) == 1 and built[0]._process.poll() is not None  # the child was closed, not left running
+
+
 def test_a_child_that_cannot_build_its_env_raises_the_same_error_here() -> None:
     with pytest.raises(EnvError, match=r"unknown environment 'pendulm'; did you mean 'pendulum'"):
         EnvProcess("pendulm")

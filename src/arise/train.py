@@ -182,6 +182,14 @@ class Trainer:
         self.mirror = mirror_for(resolve(config.env), "mirror_augmentation false and symmetry_loss 0") \
             if uses_mirror else None
         self.env = training_env(config.env, in_child=config.env_process)
+        try:
+            self._build(config, run_dir, resuming)
+        except BaseException:  # a refusal (weights, memory, reward weights) leaves no simulator behind: with
+            self.env.close()  # env_process a child process, and in `arise tune` one per failed trial
+            raise
+
+    def _build(self, config: RunConfig, run_dir: Path, resuming: bool) -> None:
+        """The rest of __init__, on the env it built."""
         self.obs_dim, self.act_dim = space_dims(self.env)
         self.agent = make_algorithm(config.model_copy(update={"device": self.device}), self.obs_dim,
                                     self.act_dim, config.seed)
@@ -411,8 +419,12 @@ class Trainer:
     def run(self, resume: dict[str, Any] | None = None) -> TrainResult:
         """Train (or only evaluate, with train: false); `resume` is a checkpoint of this run. `train()`
         and `resume()` call it holding the run directory's lock (runlock.py)."""
-        start_epoch = self.restore(resume) if resume else 0
-        self._open_logs(resume is not None)
+        try:
+            start_epoch = self.restore(resume) if resume else 0
+            self._open_logs(resume is not None)
+        except BaseException:  # the checkpoint or a log refused: the logs stay as they were, the env goes
+            self.env.close()
+            raise
         try:
             if self.config.train:
                 self._train(start_epoch, resumed=resume is not None)
@@ -752,15 +764,21 @@ def train(config: RunConfig, runs_root: str | Path = Path("runs"), name: str | N
     config = validate(config.model_dump(), source="config")  # again: model_copy(update=...) skips validation
     run_dir = new_run_dir(config, Path(runs_root), name)
     trainer = Trainer(config, run_dir, on_evaluation)  # everything checked before a directory is made
-    run_dir.mkdir(parents=True, exist_ok=True)
-    with runlock.training(run_dir):
-        refuse_if_used(run_dir)  # again, locked: another process may have begun there meanwhile
-        if ignored:
-            settings = ", ".join(f"{key} (a {'/'.join(a.upper() for a in READ_ONLY_BY[key])} setting)"
-                                 for key in ignored)
-            print(f"note: {config.algorithm.upper()} does not read {settings}; remove "
-                  f"{'them' if len(ignored) > 1 else 'it'} from the config")
-        if config.weights_path and not config.load_weights:  # kept in params.json while training from scratch
-            print(f"note: weights_path '{config.weights_path}' is not loaded because load_weights is false; "
-                  "set load_weights true to start from it")
-        return trainer.run()
+    running = False
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with runlock.training(run_dir):
+            refuse_if_used(run_dir)  # again, locked: another process may have begun there meanwhile
+            if ignored:
+                settings = ", ".join(f"{key} (a {'/'.join(a.upper() for a in READ_ONLY_BY[key])} setting)"
+                                     for key in ignored)
+                print(f"note: {config.algorithm.upper()} does not read {settings}; remove "
+                      f"{'them' if len(ignored) > 1 else 'it'} from the config")
+            if config.weights_path and not config.load_weights:  # kept in params.json while training from scratch
+                print(f"note: weights_path '{config.weights_path}' is not loaded because load_weights is false; "
+                      "set load_weights true to start from it")
+            running = True  # from here run() closes the env itself
+            return trainer.run()
+    finally:
+        if not running:  # refused (busy, used meanwhile): no simulator left behind
+            trainer.env.close()

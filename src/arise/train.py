@@ -166,6 +166,17 @@ def load_agent_weights(agent: Algorithm, path: str, obs_dim: int, act_dim: int) 
         agent.stop_anchor()
 
 
+@dataclass
+class EpochTally:
+    """What an epoch's steps add up to, for its row."""
+
+    losses: dict[str, float] = field(default_factory=dict)  # summed over its updates
+    updates: int = 0
+    reward: float = 0.0
+    finished: list[dict[str, float]] = field(default_factory=list)  # its episodes' metrics
+    owed: bool = False  # with env_process, the update due for the last step, run while the next one is stepped
+
+
 class Trainer:
     """Holds one run's pieces; `run()` executes it. Built fully (and so validated) before any
     file is written."""
@@ -461,79 +472,21 @@ class Trainer:
             self.agent.begin_epoch(epoch)
             if isinstance(self.memory, PrioritizedReplayBuffer):  # beta anneals linearly to 1 (Schaul et al.)
                 self.memory.beta = c.per_beta + (1 - c.per_beta) * min(1.0, self.step / c.total_steps)
-            epoch_start, epoch_reward = time.perf_counter(), 0.0
-            losses: dict[str, float] = {}
-            updates = 0
-            finished: list[dict[str, float]] = []
-            owed = False  # with env_process, the update due for the last step, run while the next one is stepped
+            epoch_start, tally = time.perf_counter(), EpochTally()
             # the first epoch of a resume is shorter where its checkpoint fell inside it (the non-finite stop)
             epoch_steps = c.steps - (self.step - epoch * c.steps) if epoch == start_epoch else c.steps
             for _ in range(epoch_steps):
-                if self.step < c.warm_up and c.random_warm_up:
-                    action = self.env.action_space.sample().astype(np.float32)
-                else:
-                    action = self.agent.act(self.obs, explore=True)
-                    if not np.isfinite(action).all():
-                        self._diverged("its policy returned a non-finite action")
-                self.env.step_async(action)
-                if owed:
-                    self._update(losses)
-                    updates, owed = updates + 1, False
-                next_obs, reward, terminated, truncated, info = self.env.step_wait()
-                self.step += 1
-                if (field := self.guard.check(next_obs, reward)) is not None:
-                    self.memory.mark_episode_end()  # before _on_nonfinite: it may save the memory
-                    self._on_nonfinite(field, epoch)
-                    self._begin_episode(epoch)  # the transition is dropped, the episode abandoned
-                    continue
-                if self.observe is not None:
-                    self.observe(next_obs)
-                if c.training_episode_limit and self.episode_length + 1 >= c.training_episode_limit:
-                    truncated = True  # the training time limit: stored as the env's own limit is
-                reward = float(reward)
-                components = self.tracker.step(info)
-                stored = reward if self.reward_changes is None else reward + float(self.reward_changes @ components)
-                self.memory.remember(self.obs, action, stored * c.reward_multiply, next_obs, terminated, truncated,
-                                     state_range=c.state_range, action_range=c.action_range, components=components)
-                epoch_reward += reward
-                self.episode_return += reward
-                self.episode_length += 1
-                if self.step >= c.warm_up and len(self.memory) >= self.min_memory:
-                    owed = c.env_process
-                    if not owed:
-                        self._update(losses)
-                        updates += 1
-                if terminated or truncated:
-                    finished.append(self._end_episode(bool(terminated)))
-                    self._begin_episode(epoch)
-                else:
-                    self.obs = next_obs
-            if owed:  # the epoch's last step: its update comes before the epoch's row and checkpoint
-                self._update(losses)
-                updates += 1
+                self._step(epoch, tally)
+            if tally.owed:  # the epoch's last step: its update comes before the epoch's row and checkpoint
+                self._counted_update(tally)
             reset_due = c.reset and self.episode_length > 0  # the report's episodes end with the epoch
             if reset_due:
-                finished.append(self._end_episode(terminated=False))
+                tally.finished.append(self._end_episode(terminated=False))
                 self.memory.mark_episode_end()
                 # the next reset comes after this epoch's row and checkpoint: a fault in it loses neither,
                 # and a resume from this checkpoint does that reset (it was never done)
                 self._mark_episode_start(None, done=False)
-
-            elapsed = time.perf_counter() - epoch_start
-            row: dict[str, Any] = {
-                "epoch": epoch, "step": self.step,
-                "time/elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
-                # an epoch of no steps (its steps were all run before a stop) has no rate
-                "time/sps": epoch_steps / elapsed if elapsed > 0 and epoch_steps else float("nan"),
-                "rollout/epoch_reward": epoch_reward,
-                "rollout/reward_per_action": epoch_reward / epoch_steps if epoch_steps else float("nan"),
-                "rollout/episodes": len(finished), "rollout/nonfinite": self.guard.count - self.nonfinite_logged,
-                "rollout/average_reward": float(np.mean(self.recent_returns)) if self.recent_returns else float("nan"),
-                "rollout/noise_scale": getattr(self.agent, "noise_scale", float("nan")),
-                **{f"rollout/{key}": value for key, value in mean_by_key(finished).items()},
-                **{f"train/{k}": v / updates for k, v in losses.items()},
-                **self._learning_rates(),
-            }
+            row = self._epoch_row(epoch, epoch_steps, time.perf_counter() - epoch_start, tally)
             if (runaway := self._critic_runaway(row.get("train/critic_loss"))) is not None:
                 self._log(row)  # the epoch's row, for the record; no evaluation (best.pt, kept policies), no checkpoint
                 self._diverged(runaway, "a resume with its memory repeats the same updates: resume with other settings "
@@ -554,6 +507,69 @@ class Trainer:
             if reset_due and not last:
                 self._begin_episode(epoch + 1)
         progress.close()
+
+    def _step(self, epoch: int, tally: EpochTally) -> None:
+        """One env step of training: act, store the transition, update (with env_process, the update owed for
+        the previous step runs while this one is stepped), and end the episode where it ends."""
+        c = self.config
+        if self.step < c.warm_up and c.random_warm_up:
+            action = self.env.action_space.sample().astype(np.float32)
+        else:
+            action = self.agent.act(self.obs, explore=True)
+            if not np.isfinite(action).all():
+                self._diverged("its policy returned a non-finite action")
+        self.env.step_async(action)
+        if tally.owed:
+            self._counted_update(tally)
+        next_obs, reward, terminated, truncated, info = self.env.step_wait()
+        self.step += 1
+        if (field := self.guard.check(next_obs, reward)) is not None:
+            self.memory.mark_episode_end()  # before _on_nonfinite: it may save the memory
+            self._on_nonfinite(field, epoch)
+            self._begin_episode(epoch)  # the transition is dropped, the episode abandoned
+            return
+        if self.observe is not None:
+            self.observe(next_obs)
+        if c.training_episode_limit and self.episode_length + 1 >= c.training_episode_limit:
+            truncated = True  # the training time limit: stored as the env's own limit is
+        reward = float(reward)
+        components = self.tracker.step(info)
+        stored = reward if self.reward_changes is None else reward + float(self.reward_changes @ components)
+        self.memory.remember(self.obs, action, stored * c.reward_multiply, next_obs, terminated, truncated,
+                             state_range=c.state_range, action_range=c.action_range, components=components)
+        tally.reward += reward
+        self.episode_return += reward
+        self.episode_length += 1
+        if self.step >= c.warm_up and len(self.memory) >= self.min_memory:
+            tally.owed = c.env_process
+            if not tally.owed:
+                self._counted_update(tally)
+        if terminated or truncated:
+            tally.finished.append(self._end_episode(bool(terminated)))
+            self._begin_episode(epoch)
+        else:
+            self.obs = next_obs
+
+    def _counted_update(self, tally: EpochTally) -> None:
+        self._update(tally.losses)
+        tally.updates, tally.owed = tally.updates + 1, False
+
+    def _epoch_row(self, epoch: int, steps: int, elapsed: float, tally: EpochTally) -> dict[str, Any]:
+        """The epoch's metrics.csv row, before its evaluation's columns."""
+        return {
+            "epoch": epoch, "step": self.step,
+            "time/elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
+            # an epoch of no steps (its steps were all run before a stop) has no rate
+            "time/sps": steps / elapsed if elapsed > 0 and steps else float("nan"),
+            "rollout/epoch_reward": tally.reward,
+            "rollout/reward_per_action": tally.reward / steps if steps else float("nan"),
+            "rollout/episodes": len(tally.finished), "rollout/nonfinite": self.guard.count - self.nonfinite_logged,
+            "rollout/average_reward": float(np.mean(self.recent_returns)) if self.recent_returns else float("nan"),
+            "rollout/noise_scale": getattr(self.agent, "noise_scale", float("nan")),
+            **{f"rollout/{key}": value for key, value in mean_by_key(tally.finished).items()},
+            **{f"train/{k}": v / tally.updates for k, v in tally.losses.items()},
+            **self._learning_rates(),
+        }
 
     def _observe_with_mirror(self, obs: np.ndarray) -> None:
         """Feed the statistics each state and its mirror image, so that half-mirrored batches are normalised

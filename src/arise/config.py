@@ -371,6 +371,11 @@ def read_json(path: str | Path, kind: str = "config", keys: set[str] | None = No
     return values
 
 
+def differing_keys(a: RunConfig, b: RunConfig, ignore: set[str]) -> set[str]:
+    """The config keys, outside `ignore`, that two configs set to different values."""
+    return {key for key in set(RunConfig.model_fields) - ignore if getattr(a, key) != getattr(b, key)}
+
+
 def base_with_set(spec: dict[str, Any], source: str | Path) -> dict[str, Any]:
     """A study's or a search's run config: its 'base' (a preset or config file) with its 'set' (a JSON object,
     checked by the caller) over it."""

@@ -20,7 +20,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from arise import checkpoint, runlock
-from arise.config import RunConfig, base_with_set, check_plain_name, is_whole_number, read_json, validate
+from arise.config import (
+    RunConfig,
+    base_with_set,
+    check_plain_name,
+    differing_keys,
+    is_whole_number,
+    read_json,
+    validate,
+)
 from arise.envs import resolve
 from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, EnvError, RunBusyError
 from arise.mirror import mirror_for
@@ -129,8 +137,7 @@ def _refuse_other_config(run_dir: Path, config: RunConfig) -> None:
         trained = validate(read_json(run_dir / "config.json"), source=f"{run_dir}/config.json")
     except ConfigError:
         return  # no readable config: the checkpoint's own checks judge the directory
-    differ = sorted(key for key in set(RunConfig.model_fields) - RESUMABLE_BOOKKEEPING
-                    if getattr(trained, key) != getattr(config, key))
+    differ = sorted(differing_keys(trained, config, RESUMABLE_BOOKKEEPING))
     if differ:
         shown = ", ".join(f"{key}={getattr(trained, key)!r}" for key in differ[:3])
         raise ConfigError(f"sweep run '{run_dir}' was trained with {shown}, not what the study gives it now: "

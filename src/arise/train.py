@@ -26,7 +26,7 @@ from arise.algos import Algorithm, make_algorithm
 from arise.best import BestChoice, Verdict
 from arise.bodies import BodyProbe, EpisodeTracker, component_names, make_probe, metric_names
 from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
-from arise.config import READ_ONLY_BY, RunConfig, dump, ignored_keys, is_whole_number, validate
+from arise.config import READ_ONLY_BY, RunConfig, differing_keys, dump, ignored_keys, is_whole_number, validate
 from arise.envs import NonFiniteGuard, make_env, resolve, space_dims
 from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, SimulatorError
 from arise.evaluate import Evaluation, evaluate, load_agent
@@ -741,7 +741,7 @@ def _resume(run_dir: Path, config_path: Path, overrides: list[str] | None,
         raise CheckpointError(f"the checkpoint of {run_dir} holds no config (a {type(payload['config']).__name__}): "
                               f"{DAMAGED_CHECKPOINT_FIX}")
     saved = validate(payload["config"], source=f"config stored in {run_dir}")
-    changed = {k for k in set(RunConfig.model_fields) - RESUMABLE_CHANGES if getattr(config, k) != getattr(saved, k)}
+    changed = differing_keys(config, saved, RESUMABLE_CHANGES)
     if changed & {"algorithm", "env"} and not overrides_touch(overrides, changed & {"algorithm", "env"}):
         raise CheckpointError(f"the checkpoint of {run_dir} was trained with another env or algorithm than its "
                               "config.json says: it is not this run's checkpoint (or config.json was edited)")

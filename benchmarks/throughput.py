@@ -13,8 +13,8 @@ env step and the action as timed inside it, beside their bare costs. Needs the b
     python benchmarks/throughput.py [--steps 1000] [--cases ddpg-report td3 sac]
 
 Cases: ddpg-report (Table 1 on `humanoid`; SB3 has no batch norm and one learning rate, so its nets
-are plain), td3 and sac (their presets on `humanoid-mujoco`), and td3-bf16 / sac-bf16 (the same with
-arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without bfloat16 matrix units), sac-pybullet
+are plain), td3 and sac (their presets on `humanoid-mujoco`), and ddpg-report-bf16 / td3-bf16 / sac-bf16 (the
+same with arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without bfloat16 matrix units), sac-pybullet
 (the SAC preset of the report's body, `humanoid`), sac-pybullet-symmetric (the same with half of each batch
 mirrored and the symmetry loss at 4, as the mirrored long runs train it: what the two levers cost a step); each
 with `-env-process` appended is the same with arise's `env_process: true` (the env steps in a child process
@@ -40,7 +40,8 @@ from arise.errors import ConfigError
 from arise.train import Trainer, check_device
 
 # case: (preset, arise-only overrides); SB3 always runs float32
-CASES = {"ddpg-report": ("ddpg/report", []), "td3": ("td3/humanoid-mujoco", []),
+CASES = {"ddpg-report": ("ddpg/report", []), "ddpg-report-bf16": ("ddpg/report", ["precision=bf16"]),
+         "td3": ("td3/humanoid-mujoco", []),
          "sac": ("sac/humanoid-mujoco", []), "td3-bf16": ("td3/humanoid-mujoco", ["precision=bf16"]),
          "sac-bf16": ("sac/humanoid-mujoco", ["precision=bf16"]), "sac-pybullet": ("sac/humanoid", []),
          "sac-pybullet-symmetric": ("sac/humanoid", ["mirror_augmentation=true", "symmetry_loss=4"])}

@@ -5,13 +5,14 @@ import pytest
 import torch
 
 from arise import runtime
+from arise.algos.ddpg import DDPG
 from arise.algos.sac import SAC
 from arise.algos.td3 import TD3
 from arise.config import read_json, validate
 from arise.errors import ConfigError
 from arise.flat import flat_adam
 from arise.manual import twin_backward, twin_forward
-from arise.nets import TwinQCritic
+from arise.nets import DeterministicActor, LateActionCritic, TwinQCritic
 from arise.train import Trainer, resume, train
 
 from .test_ddpg import ACT, OBS, random_batch
@@ -42,6 +43,29 @@ def test_bf16_outputs_and_gradients_are_close_to_float32() -> None:
         assert cosine > 0.995, cosine  # bfloat16 keeps 8 significant bits
 
 
+def test_ddpg_nets_with_batch_norm_in_bf16_are_close_to_float32() -> None:
+    generator = torch.Generator().manual_seed(0)
+    actor = DeterministicActor(24, 6, [64, 48], True, 0.0, generator)
+    critic = LateActionCritic(24, 6, [64, 48], True, 0.0, generator)
+    for net in (actor, critic):
+        flat_adam(net, 1e-3)
+    obs = torch.randn(128, 24, generator=generator)
+    results = {}
+    for low in (False, True):
+        action, actor_trace = actor.forward_traced(obs, low)
+        q, trace = critic.forward_traced(obs, action, low_precision=low)
+        grad_action, critic_grads = critic.backward_traced(trace, (q - 1.0) / q.shape[0], low_precision=low)
+        actor_grads = actor.backward_traced(actor_trace, grad_action, low)
+        assert q.dtype == grad_action.dtype == torch.float32  # the head and what the actor is handed
+        results[low] = (q, [g.float() for g in (*critic_grads, *actor_grads)])
+    (q32, grads32), (q16, grads16) = results[False], results[True]
+    assert not torch.equal(q32, q16)  # it really ran in bfloat16
+    torch.testing.assert_close(q16, q32, rtol=0.02, atol=0.02)
+    for g16, g32 in zip(grads16, grads32, strict=True):
+        cosine = torch.nn.functional.cosine_similarity(g16.flatten(), g32.flatten(), dim=0)
+        assert cosine > 0.99, cosine
+
+
 def test_bf16_weights_follow_every_optimiser_step_and_load() -> None:
     critic, x = critic_and_batch()
     optimizer = flat_adam(critic, 1e-2)
@@ -58,10 +82,10 @@ def test_bf16_weights_follow_every_optimiser_step_and_load() -> None:
                                rtol=0.02, atol=0.02)
 
 
-@pytest.mark.parametrize("algorithm", [TD3, SAC])
+@pytest.mark.parametrize("algorithm", [TD3, SAC, DDPG])
 def test_bf16_updates_follow_float32_and_acting_stays_float32(algorithm) -> None:
     values = {"algorithm": algorithm.__name__.lower(), "actor_layers": [64, 64], "critic_layers": [64, 64],
-              "policy_delay": 1}
+              **({"actor_batch_norm": True, "critic_batch_norm": True} if algorithm is DDPG else {"policy_delay": 1})}
     agents = {p: algorithm(validate({**values, "precision": p}), OBS, ACT, seed=0) for p in ("fp32", "bf16")}
     obs = np.random.default_rng(0).standard_normal(OBS).astype(np.float32)
     np.testing.assert_array_equal(agents["fp32"].act(obs, explore=False), agents["bf16"].act(obs, explore=False))
@@ -71,7 +95,12 @@ def test_bf16_updates_follow_float32_and_acting_stays_float32(algorithm) -> None
             torch.manual_seed(seed)
             agent.update(random_batch(128, seed))
     moved32, moved16 = (agents[p].actor.flat_parameters - start for p in ("fp32", "bf16"))
-    assert not torch.equal(moved32, moved16)  # it really ran in bfloat16
+    assert not torch.equal(moved32, moved16)  # it really ran in bfloat16 ...
+    for net in ("actor", "critic", "actor_target", "critic_target"):  # ... in every pass of the update
+        if not hasattr(agents["fp32"], net):  # SAC has no target actor
+            continue
+        assert getattr(agents["bf16"], net).bf16_copy.data is not None, net
+        assert getattr(agents["fp32"], net).bf16_copy.data is None, net
     assert torch.nn.functional.cosine_similarity(moved32, moved16, dim=0) > 0.95
 
 

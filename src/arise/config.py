@@ -182,9 +182,9 @@ class RunConfig(BaseModel):
                               "as its registration, unless its entry point is a callable (register it as a "
                               "'module:Class' string).")
     precision: Literal["fp32", "bf16"] = Field(
-        "fp32", description="bf16 (td3, sac): hidden layers multiply in bfloat16 during updates (AMX / AVX-512 "
-        "BF16 CPUs: ~3x faster matrix products); weights, optimiser, output layers, losses and acting stay "
-        "float32.")
+        "fp32", description="bf16: hidden layers multiply in bfloat16 during updates (AMX / AVX-512 BF16 CPUs: "
+        "~3x faster matrix products); weights, optimiser, batch-norm statistics, output layers, losses and acting "
+        "stay float32.")
     critic_loss_limit: float = Field(0.0, ge=0, description="Stop the run when an epoch's mean critic loss exceeds "
                                      "this many times the median of the previous (up to 50) epochs' (from 10 on; "
                                      "counted afresh after a resume without the replay memory), before the "
@@ -266,9 +266,9 @@ class RunConfig(BaseModel):
         if not self.train and not self.load_weights:
             raise ValueError("train is false but load_weights is false: there is nothing to "
                              "evaluate; set load_weights and weights_path")
-        if self.precision == "bf16" and self.algorithm == "ddpg":
-            raise ValueError("precision bf16 is implemented for td3 and sac (measured on DDPG's batch-64 nets: "
-                             "no gain, docs/results.md); use precision fp32 with ddpg")
+        if self.precision == "bf16" and self.algorithm == "ddpg" and self.dropout > 0:
+            raise ValueError("precision bf16 runs DDPG's hand-derived update, which has no dropout; set dropout 0 "
+                             "or precision fp32")
         return self
 
     @property

@@ -1,7 +1,8 @@
 """Hand-derived passes through hidden blocks Linear -> ReLU -> [BatchNorm1d], the report's DDPG networks.
 
 The same contract as manual.relu_stack_*: the linear layers run in their weights' dtype (float32, or
-the bfloat16 copy in `precision: bf16` — TD3's actor, which has no batch norm; DDPG stays float32).
+the bfloat16 copy in `precision: bf16`); batch norm takes bfloat16 activations with its float32 scale,
+shift and running statistics, as nn.BatchNorm1d does on CPU.
 The batch-norm kernels are the ones nn.BatchNorm1d calls, so the result is autograd's
 (tests/test_nets.py checks it with and without batch norm). Train mode needs a batch of at least 2
 (config.py refuses batch_size 1 with batch norm: the kernel would write NaN into running_var).

@@ -156,37 +156,38 @@ class LateActionCritic(nn.Module):
         features = self.state_path(obs)
         return self.out(self.joint(torch.cat([features, action], dim=-1))).squeeze(-1)
 
-    # Flattened networks without dropout only (see by_hand_supported): the chain rule by hand.
-    # (float32 only: bfloat16 gained nothing at the report's batch of 64, docs/results.md)
-    def blocks(self) -> tuple[list[NormBlock], list[Layer], Layer]:
-        """(state path, joint layer, head) as views of the flat parameters."""
-        return cached_views(self, False, lambda flat, _: (
-            norm_blocks(self, self.state_path, flat), module_layers(self, [self.joint[0]], flat),
-            module_layers(self, [self.out], flat)[0]))
+    # Flattened networks without dropout only (see by_hand_supported): the chain rule by hand, hidden
+    # layers in bfloat16 when low_precision.
+    def blocks(self, low_precision: bool = False) -> tuple[list[NormBlock], list[Layer], Layer]:
+        """(state path, joint layer, head) as views of the flat parameters (the head's float32)."""
+        return cached_views(self, low_precision, lambda hidden_source, head_source: (
+            norm_blocks(self, self.state_path, hidden_source), module_layers(self, [self.joint[0]], hidden_source),
+            module_layers(self, [self.out], head_source)[0]))
 
-    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor,
-                       training: bool = True) -> tuple[torch.Tensor, tuple]:
+    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor, training: bool = True,
+                       low_precision: bool = False) -> tuple[torch.Tensor, tuple]:
         """Q [B] and what backward_traced needs; batch norm in train or eval mode."""
-        state_path, joint, head = self.blocks()
+        state_path, joint, head = self.blocks(low_precision)
         features, state_trace = norm_stack_forward(state_path, obs, training)
-        joint_activations = relu_stack_forward(joint, torch.cat([features, action], dim=-1))
+        joint_input = torch.cat([features, action.to(features.dtype)], dim=-1)
+        joint_activations = relu_stack_forward(joint, joint_input)
         return head_forward(head, joint_activations[-1]).squeeze(-1), (state_trace, joint_activations)
 
-    def backward_traced(self, trace: tuple, grad_q: torch.Tensor,
-                        weight_grads: bool = True) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """(dLoss/daction, parameter gradients in parameters() order) given dLoss/dQ of shape [B]
-        (training mode). With weight_grads=False only the action gradient is computed (the actor's
-        step, eq. 4)."""
-        state_path, joint, head = self.blocks()
+    def backward_traced(self, trace: tuple, grad_q: torch.Tensor, weight_grads: bool = True,
+                        low_precision: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """(dLoss/daction in float32, parameter gradients in parameters() order) given dLoss/dQ of
+        shape [B] (training mode). With weight_grads=False only the action gradient is computed (the
+        actor's step, eq. 4)."""
+        state_path, joint, head = self.blocks(low_precision)
         state_trace, joint_activations = trace
         features = self.joint[0].in_features - self.act_dim  # the state path's width; the action's columns follow
         grads: list[torch.Tensor] = []
         grad = head_backward(head, joint_activations[-1], grad_q.unsqueeze(-1), grads if weight_grads else None)
         if not weight_grads:  # through the joint layer's action columns only
-            return relu_stack_backward(joint, joint_activations, grad, None, slice(features, None)), []
+            return relu_stack_backward(joint, joint_activations, grad, None, slice(features, None)).float(), []
         grad_joint = relu_stack_backward(joint, joint_activations, grad, grads)
         norm_stack_backward(state_path, state_trace, grad_joint[:, :features], grads)
-        return grad_joint[:, features:], grads[::-1]
+        return grad_joint[:, features:].float(), grads[::-1]
 
 
 class QCritic(nn.Module):

@@ -126,18 +126,19 @@ class DDPG:
                        weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The same two steps with the chain rule written out (manual_norm.py), batch norm in train
         mode as autograd's path has it: the critic's statistics move in both steps, as there."""
-        n = obs.shape[0]
-        q, trace = self.critic.forward_traced(obs, actions)
+        n, low = obs.shape[0], self.config.precision == "bf16"
+        q, trace = self.critic.forward_traced(obs, actions, low_precision=low)
         error = q - target if weights is None else (q - target) * weights
-        _, critic_grads = self.critic.backward_traced(trace, error * (2.0 / n))  # d/dQ of eq. 5
+        _, critic_grads = self.critic.backward_traced(trace, error * (2.0 / n), low_precision=low)  # d/dQ of eq. 5
         self.critic_optimizer.apply(critic_grads)
 
-        action, actor_trace = self.actor.forward_traced(obs)
-        q_policy, trace = self.critic.forward_traced(obs, range_normalize(action, self.action_range))
-        grad_action, _ = self.critic.backward_traced(trace, torch.full_like(q_policy, -1.0 / n), weight_grads=False)
+        action, actor_trace = self.actor.forward_traced(obs, low)
+        q_policy, trace = self.critic.forward_traced(obs, range_normalize(action, self.action_range), low_precision=low)
+        grad_action, _ = self.critic.backward_traced(trace, torch.full_like(q_policy, -1.0 / n), weight_grads=False,
+                                                     low_precision=low)
         if self.action_range is not None:
             grad_action = grad_action / self.action_range  # d/da of range_normalize
-        self.actor_optimizer.apply(self.actor.backward_traced(actor_trace, grad_action))  # eq. 4
+        self.actor_optimizer.apply(self.actor.backward_traced(actor_trace, grad_action, low))  # eq. 4
         return weighted_mse(q, target, weights), -q_policy.mean(), q
 
     @torch.no_grad()
@@ -147,9 +148,10 @@ class DDPG:
         limit (truncation) does not, so truncated transitions still bootstrap. `discounts` replaces
         gamma per transition for n-step returns (buffers.py)."""
         if self._by_hand:  # the target networks in eval mode (batch norm on running statistics)
-            next_action, _ = self.actor_target.forward_traced(next_obs, training=False)
+            low = self.config.precision == "bf16"
+            next_action, _ = self.actor_target.forward_traced(next_obs, low, training=False)
             next_q, _ = self.critic_target.forward_traced(next_obs, range_normalize(next_action, self.action_range),
-                                                          training=False)
+                                                          training=False, low_precision=low)
         else:
             next_q = self.critic_target(next_obs, range_normalize(self.actor_target(next_obs), self.action_range))
         return rewards + (self.config.gamma if discounts is None else discounts) * (1.0 - terminated) * next_q

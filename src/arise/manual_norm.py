@@ -50,9 +50,9 @@ def norm_stack_backward(blocks: list[NormBlock], trace: list[BlockTrace], grad: 
     grad = grad.to(blocks[0][0].dtype)
     for depth in range(len(blocks) - 1, -1, -1):
         (weight, bias, norm), (inputs, hidden, mean, inverse_std) = blocks[depth], trace[depth]
-        if norm is not None:
+        if norm is not None:  # a column slice (the DDPG critic's state columns) would take its slow path: 9x
             grad, grad_scale, grad_shift = torch.ops.aten.native_batch_norm_backward(
-                grad, hidden, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True, norm.eps,
+                grad.contiguous(), hidden, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True, norm.eps,
                 [True, True, True])
             weight_grads += [grad_shift, grad_scale]
         # the Linear -> ReLU part; the first block's input gradient is never formed

@@ -5,7 +5,7 @@
 Builds the preset's agent for its body's observation and action sizes (the env is made once, for its
 spaces), runs 50 warm-up updates, then prints the mean ms of an update over 5 rounds of 50, and with
 --profile torch.profiler's table of the operators of one more round (self time, calls). One torch
-thread, the CPU; pause other work on the machine first.
+thread, the CPU, the process settings of a training (runtime.configure); pause other work first.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import argparse
 import time
 
 import numpy as np
-import torch
 
+from arise import runtime
 from arise.algos import make_algorithm
 from arise.buffers import Batch
 from arise.config import load
@@ -37,7 +37,7 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--profile", action="store_true", help="print torch.profiler's operator table")
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    runtime.configure(threads=1)
     config = load(args.preset, ["device=cpu", *args.set])
     env = make_env(config.env)
     obs_dim, act_dim = space_dims(env)

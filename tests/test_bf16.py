@@ -43,27 +43,83 @@ def test_bf16_outputs_and_gradients_are_close_to_float32() -> None:
         assert cosine > 0.995, cosine  # bfloat16 keeps 8 significant bits
 
 
-def test_ddpg_nets_with_batch_norm_in_bf16_are_close_to_float32() -> None:
-    generator = torch.Generator().manual_seed(0)
+def ddpg_nets(seed: int = 0) -> tuple[DeterministicActor, LateActionCritic, torch.Tensor, torch.Tensor]:
+    generator = torch.Generator().manual_seed(seed)
     actor = DeterministicActor(24, 6, [64, 48], True, 0.0, generator)
     critic = LateActionCritic(24, 6, [64, 48], True, 0.0, generator)
     for net in (actor, critic):
         flat_adam(net, 1e-3)
-    obs = torch.randn(128, 24, generator=generator)
+    obs, action = torch.randn(128, 24, generator=generator), torch.rand(128, 6, generator=generator) * 2 - 1
+    return actor, critic, obs, action
+
+
+def close_in_bf16(low: list[torch.Tensor], full: list[torch.Tensor], min_cosine: float = 0.99) -> None:
+    for g16, g32 in zip(low, full, strict=True):
+        cosine = torch.nn.functional.cosine_similarity(g16.float().flatten(), g32.flatten(), dim=0)
+        assert cosine > min_cosine, (cosine, g32.shape)
+
+
+@pytest.mark.parametrize("training", [True, False])
+def test_ddpg_nets_with_batch_norm_in_bf16_are_close_to_float32(training: bool) -> None:
     results = {}
-    for low in (False, True):
-        action, actor_trace = actor.forward_traced(obs, low)
-        q, trace = critic.forward_traced(obs, action, low_precision=low)
-        grad_action, critic_grads = critic.backward_traced(trace, (q - 1.0) / q.shape[0], low_precision=low)
-        actor_grads = actor.backward_traced(actor_trace, grad_action, low)
-        assert q.dtype == grad_action.dtype == torch.float32  # the head and what the actor is handed
-        results[low] = (q, [g.float() for g in (*critic_grads, *actor_grads)])
-    (q32, grads32), (q16, grads16) = results[False], results[True]
+    for low in (False, True):  # each net afresh, so that both start from the same running statistics
+        actor, critic, obs, action = ddpg_nets()
+        q, trace = critic.forward_traced(obs, action, training, low_precision=low)  # the critic alone, on given actions
+        state_trace, joint_activations = trace
+        hidden_dtype = torch.bfloat16 if low else torch.float32
+        assert [t.dtype for t in (*state_trace[0][:2], *joint_activations)] == [hidden_dtype] * 4
+        assert q.dtype == torch.float32  # the head is float32
+        policy_action, actor_trace = actor.forward_traced(obs, low, training=training)
+        assert actor_trace[0][-1][1].dtype == hidden_dtype and policy_action.dtype == torch.float32
+        grads = []
+        if training:
+            grad_action, critic_grads = critic.backward_traced(trace, (q - 1.0) / q.shape[0], low_precision=low)
+            assert grad_action.dtype == torch.float32  # what the actor is handed
+            grads = [*critic_grads, *actor.backward_traced(actor_trace, grad_action, low)]
+        stats = [t.clone() for net in (actor, critic) for t in net.buffers() if t.is_floating_point()]
+        assert all(t.dtype == torch.float32 for t in stats)
+        results[low] = (q, policy_action, grads, stats)
+    (q32, a32, grads32, stats32), (q16, a16, grads16, stats16) = results[False], results[True]
     assert not torch.equal(q32, q16)  # it really ran in bfloat16
     torch.testing.assert_close(q16, q32, rtol=0.02, atol=0.02)
-    for g16, g32 in zip(grads16, grads32, strict=True):
-        cosine = torch.nn.functional.cosine_similarity(g16.flatten(), g32.flatten(), dim=0)
-        assert cosine > 0.99, cosine
+    torch.testing.assert_close(a16, a32, rtol=0.02, atol=0.02)
+    close_in_bf16(grads16, grads32, min_cosine=0.98)  # batch norm's gradients amplify the rounding a little
+    if training:  # the running statistics moved alike
+        torch.testing.assert_close(stats16, stats32, rtol=0.02, atol=0.005)
+        assert not all(torch.equal(a, b) for a, b in zip(stats16, stats32, strict=True))
+    else:  # eval mode leaves them alone
+        assert all(torch.equal(a, b) for a, b in zip(stats16, stats32, strict=True))
+
+
+def matrix_products_by_dtype(run) -> dict[torch.dtype, int]:
+    """How many matrix products `run()` makes in each dtype."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    counts: dict[torch.dtype, int] = {}
+    products = {torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default,
+                torch.ops.aten.baddbmm.default}
+
+    class Count(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if func in products:
+                dtype = args[-1].dtype
+                counts[dtype] = counts.get(dtype, 0) + 1
+            return func(*args, **(kwargs or {}))
+
+    with Count():
+        run()
+    return counts
+
+
+def test_every_hidden_layer_product_of_a_ddpg_update_runs_in_bf16() -> None:
+    values = {"actor_layers": [64, 48], "critic_layers": [64, 48], "actor_batch_norm": True, "critic_batch_norm": True}
+    counts = {p: matrix_products_by_dtype(lambda p=p: DDPG(validate({**values, "precision": p}), OBS, ACT, seed=0)
+                                          .update(random_batch(128, 0))) for p in ("fp32", "bf16")}
+    # the float32 ones left are the heads': the target actor's and target critic's forward, the critic's forward
+    # and backward (weight and input gradients), the actor's forward, the critic's at its action, the action
+    # gradient through the critic's head, and the actor head's two gradients
+    heads = 1 + 1 + (1 + 2) + 1 + 1 + 1 + 2
+    assert counts["bf16"] == {torch.float32: heads, torch.bfloat16: counts["fp32"][torch.float32] - heads}, counts
 
 
 def test_bf16_weights_follow_every_optimiser_step_and_load() -> None:

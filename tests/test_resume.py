@@ -6,6 +6,7 @@ import math
 import pytest
 import torch
 
+from arise import runtime
 from arise.cli import EXIT_USER_ERROR, main
 from arise.config import validate
 from arise.log import read_csv
@@ -16,11 +17,14 @@ BASE = {"env": "pendulum", "steps": 100, "warm_up": 150, "random_warm_up": True,
         "eval_episodes": 1, "checkpoint_interval": 2, "plot": "none", "seed": 11, "save_buffer": True}
 
 
-@pytest.mark.parametrize(("batch_norm", "n_step", "normalise"), [(False, 1, False), (True, 1, False), (False, 3, False),
-                                                                (False, 1, True)])  # by hand, autograd
-def test_resumed_run_equals_uninterrupted_run(tmp_path, batch_norm: bool, n_step: int, normalise: bool) -> None:
+@pytest.mark.parametrize(("batch_norm", "n_step", "normalise", "precision"),
+                         [(False, 1, False, "fp32"), (True, 1, False, "fp32"), (False, 3, False, "fp32"),
+                          (False, 1, True, "fp32"), (True, 1, False, "bf16")])
+def test_resumed_run_equals_uninterrupted_run(tmp_path, monkeypatch, batch_norm: bool, n_step: int, normalise: bool,
+                                              precision: str) -> None:
+    monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: True)  # bf16 computes on any CPU, slowly
     values = {**BASE, "actor_batch_norm": batch_norm, "critic_batch_norm": batch_norm, "n_step": n_step,
-              "obs_normalization": normalise}
+              "obs_normalization": normalise, "precision": precision}
     whole = train(validate({**values, "epochs": 6}), tmp_path, "whole")
     train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
     resumed = resume(tmp_path / "split", ["epochs=6"])

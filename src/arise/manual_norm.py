@@ -52,8 +52,8 @@ def norm_stack_backward(blocks: list[NormBlock], trace: list[BlockTrace], grad: 
         (weight, bias, norm), (inputs, hidden, mean, inverse_std) = blocks[depth], trace[depth]
         if norm is not None:  # a column slice (the DDPG critic's state columns) would take its slow path: 9x
             grad, grad_scale, grad_shift = torch.ops.aten.native_batch_norm_backward(
-                grad.contiguous(), hidden, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True, norm.eps,
-                [True, True, True])
+                grad.contiguous(), hidden, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True,
+                norm.eps, [True, True, True])
             weight_grads += [grad_shift, grad_scale]
         # the Linear -> ReLU part; the first block's input gradient is never formed
         grad = relu_stack_backward([(weight, bias)], [inputs, hidden], grad, weight_grads,

@@ -164,7 +164,7 @@ class LateActionCritic(nn.Module):
             norm_blocks(self, self.state_path, hidden_source), module_layers(self, [self.joint[0]], hidden_source),
             module_layers(self, [self.out], head_source)[0]))
 
-    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor, training: bool = True,
+    def forward_traced(self, obs: torch.Tensor, action: torch.Tensor, training: bool = True, *,
                        low_precision: bool = False) -> tuple[torch.Tensor, tuple]:
         """Q [B] and what backward_traced needs; batch norm in train or eval mode."""
         state_path, joint, head = self.blocks(low_precision)
@@ -173,7 +173,7 @@ class LateActionCritic(nn.Module):
         joint_activations = relu_stack_forward(joint, joint_input)
         return head_forward(head, joint_activations[-1]).squeeze(-1), (state_trace, joint_activations)
 
-    def backward_traced(self, trace: tuple, grad_q: torch.Tensor, weight_grads: bool = True,
+    def backward_traced(self, trace: tuple, grad_q: torch.Tensor, weight_grads: bool = True, *,
                         low_precision: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """(dLoss/daction in float32, parameter gradients in parameters() order) given dLoss/dQ of
         shape [B] (training mode). With weight_grads=False only the action gradient is computed (the

@@ -135,13 +135,13 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
     assert result.mean_length == 1000 and result.mean >= 6000  # walking; shipped at 2.3M steps: 6,173 here
 
 
-def test_shipped_pybullet_humanoid_policy_stands_and_moves_forward() -> None:
+def test_shipped_pybullet_humanoid_policy_walks_forward() -> None:
     """The report's body: random actions fall after ~20 steps and travel 0.02 m; the shipped policy
-    (not yet walking: >= 2,500 with no falls is its threshold) stands the 1000 steps and shuffles 6 m
-    forward on these seeds (2,156 ± 10, 6.1 m on an AMD EPYC VM). It falls in ~1 of 10 other episodes,
-    and float rounding differs between CPUs, so the bounds leave room for one fall in the three."""
+    (just short of its threshold, >= 2,500 with no falls) walks the 1000 steps ~25 m forward on its
+    evaluation seeds (2,446 ± 32, 24.9 m on these three, on an AMD EPYC VM). It falls in ~1 of 50 other episodes, and
+    float rounding differs between CPUs, so the bounds leave room for one fall in the three."""
     result = three_evaluation_episodes(shipped("humanoid"))
-    assert result.mean_length >= 700 and result.mean >= 1500 and result.mean_metric("distance") >= 4.0
+    assert result.mean_length >= 650 and result.mean >= 1600 and result.mean_metric("distance") >= 15.0
 
 
 def test_the_camera_follows_the_walker() -> None:

@@ -25,6 +25,7 @@ arise-only overrides leave its run as it is, so twins share its figure.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -130,8 +131,13 @@ def update_flops(trainer: Trainer, config: RunConfig) -> float:
     """Matrix-product FLOPs of one update, averaged over two (TD3 steps its actor every other update)."""
     from torch.utils.flop_counter import FlopCounterMode
 
+    def fused_linear_flops(input_shape: torch.Size, weight_shape: torch.Size, *_: Any, **__: Any) -> int:
+        """oneDNN's fused linear + ReLU (manual.linear_relu), which FlopCounterMode does not know."""
+        return 2 * math.prod(input_shape[:-1]) * weight_shape[0] * weight_shape[1]
+
     batch = trainer.memory.samples(config.batch_size)
-    with FlopCounterMode(display=False) as counter:
+    with FlopCounterMode(display=False,
+                         custom_mapping={torch.ops.mkldnn._linear_pointwise: fused_linear_flops}) as counter:
         trainer.agent.update(batch)
         trainer.agent.update(batch)
     return counter.get_total_flops() / 2

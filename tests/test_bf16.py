@@ -97,12 +97,12 @@ def matrix_products_by_dtype(run) -> dict[torch.dtype, int]:
 
     counts: dict[torch.dtype, int] = {}
     products = {torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default,
-                torch.ops.aten.baddbmm.default}
+                torch.ops.aten.baddbmm.default, torch.ops.mkldnn._linear_pointwise.default}  # manual.linear_relu's
 
     class Count(TorchDispatchMode):
         def __torch_dispatch__(self, func, types, args=(), kwargs=None):
             if func in products:
-                dtype = args[-1].dtype
+                dtype = args[1].dtype  # a factor (both have one dtype); _linear_pointwise ends with strings
                 counts[dtype] = counts.get(dtype, 0) + 1
             return func(*args, **(kwargs or {}))
 

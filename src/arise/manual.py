@@ -20,13 +20,25 @@ import torch
 
 Layer = tuple[torch.Tensor, torch.Tensor]
 
+# oneDNN's fused linear + bias + ReLU for bfloat16 layers where it runs them natively (AVX512-BF16, AMX): one call
+# instead of addmm (bias broadcast, product) and relu_, 5-6 us less a layer at DDPG's sizes (48 vs 53 us for
+# [64, 400] x [400, 300]), the bias added in float32 before the output is rounded
+_FUSED_BF16_LINEAR_RELU = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+
+
+def linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """relu(x W' + b) in x's dtype."""
+    if _FUSED_BF16_LINEAR_RELU and x.dtype == torch.bfloat16:
+        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
+    return torch.addmm(bias, x, weight.t()).relu_()
+
 
 def relu_stack_forward(hidden: list[Layer], x: torch.Tensor) -> list[torch.Tensor]:
     """[x, relu(x W1' + b1), ...]: every layer's input and the last output, kept for backward."""
     x = x.to(hidden[0][0].dtype)
     activations = [x]
     for weight, bias in hidden:
-        x = torch.addmm(bias, x, weight.t()).relu_()
+        x = linear_relu(x, weight, bias)
         activations.append(x)
     return activations
 

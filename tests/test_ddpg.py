@@ -164,6 +164,18 @@ def test_acting_in_eval_mode_leaves_batch_norm_statistics_alone() -> None:
     assert not torch.equal(agent.actor.body[2].running_mean, stats)
 
 
+@pytest.mark.parametrize("dropout", [0.0, 0.2])  # by hand, and through the module where dropout needs autograd's
+def test_the_greedy_action_is_the_actor_modules_in_eval_mode(dropout: float) -> None:
+    agent = make_agent(actor_batch_norm=True, critic_batch_norm=True, dropout=dropout)
+    for seed in range(3):  # running statistics away from their start
+        agent.update(random_batch(16, seed))
+    obs = np.random.default_rng(1).standard_normal(OBS).astype(np.float32)
+    module = copy.deepcopy(agent.actor).eval()
+    with torch.no_grad():
+        expected = module(torch.as_tensor(obs).unsqueeze(0))[0].numpy()
+    np.testing.assert_array_equal(agent.act(obs, explore=False), expected)
+
+
 def test_exploration_noise_is_clipped_and_decays_to_nothing() -> None:
     agent = make_agent(sigma=5.0, noise_threshold=3)
     obs = np.zeros(OBS, np.float32)

@@ -81,11 +81,14 @@ class DDPG:
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         if explore and self.config.epsilon_greedy and self.rng.random() < self.epsilon:
             return self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32)
-        if self._mode_matters:
-            self.actor.eval()  # batch norm uses running statistics for a single state
         state = torch.as_tensor(range_normalize(obs, self.state_range), dtype=torch.float32,
-                                device=self.device)
-        action = self.actor(state.unsqueeze(0))[0].cpu().numpy()
+                                device=self.device).unsqueeze(0)
+        if self._by_hand:  # the module's arithmetic (batch norm on running statistics) without its call overhead
+            action = self.actor.forward_traced(state, training=False)[0][0].cpu().numpy()
+        else:
+            if self._mode_matters:
+                self.actor.eval()  # batch norm and dropout act for a single state
+            action = self.actor(state)[0].cpu().numpy()
         if explore and not self.config.epsilon_greedy and self.noise_scale > 0:
             action = np.clip(action + self.noise_scale * ACTION_RANGE * self.noise(), -1.0, 1.0)
         return action

@@ -36,11 +36,20 @@ def test_a_child_process_steps_and_reads_the_body_as_this_process_does(name: str
             assert child_rest[:3] == here_rest[:3]  # reward, terminated, truncated
             assert child.probe.pose() == here.probe.pose()
             assert child.probe.components({}) == here.probe.components(here_rest[3])
-            if here_rest[1] or here_rest[2]:
+            if here_rest[1] or here_rest[2]:  # the child has reset already: the same generator state, the same reset
                 state = here.rng_state
                 assert child.rng_state == state
                 np.testing.assert_array_equal(child.reset(), here.reset())
+                assert child.probe.pose() == here.probe.pose()
                 resets += 1
+        for action in actions:  # to an episode's end, then a seeded reset: done anew, not the child's reset
+            child.step_async(action)
+            here.step_async(action)
+            child.step_wait()
+            if any(here.step_wait()[2:4]):
+                break
+        np.testing.assert_array_equal(child.reset(seed=9), here.reset(seed=9))
+        assert child.probe.pose() == here.probe.pose()
         child.rng_state = state = here.rng_state  # a resume sets the generator that draws the resets
         np.testing.assert_array_equal(child.reset(), here.reset())
         assert child.rng_state == here.rng_state != state

@@ -95,6 +95,12 @@ def _registration(name: str) -> str:
                        "'module:Class', or train with --set env_process=false") from None
 
 
+def _reset(env: InProcessEnv, seed: int | None) -> tuple[np.ndarray, tuple[Pose, float] | None]:
+    """A reset's observation and what the probe reads after it."""
+    obs = env.reset(seed)
+    return obs, None if env.probe is None else (env.probe.pose(), env.probe.dt)
+
+
 def _serve(conn: Connection, name: str, registration: str) -> None:
     """The child's loop: one reply per command, ("ok", result) or ("error", exception)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops, then closes us
@@ -121,9 +127,11 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
                 env.step_async(argument)
                 obs, reward, terminated, truncated, info = env.step_wait()
                 reading = None if probe is None else (probe.pose(), probe.components(info))
-                reply: Any = (obs, float(reward), bool(terminated), bool(truncated), info, reading)
+                # the loop resets after an episode's end: done here, it runs while the parent updates
+                reset = (env.rng_state, _reset(env, None)) if terminated or truncated else None
+                reply: Any = (obs, float(reward), bool(terminated), bool(truncated), info, reading, reset)
             elif command == "reset":
-                reply = (env.reset(argument), None if probe is None else (probe.pose(), probe.dt))
+                reply = _reset(env, argument)
             elif command == "get_rng":
                 reply = env.rng_state
             elif command == "set_rng":
@@ -161,6 +169,8 @@ class EnvProcess:
             self.close()
             raise
         self.probe = None if names is None else ReplayedProbe(names)
+        # (generator state before it, (observation, probe reading)) of the reset the child did after an episode's end
+        self._done_reset: tuple[dict[str, Any], tuple[np.ndarray, Any]] | None = None
 
     def _call(self, command: str, argument: Any = None) -> Any:
         self._send(command, argument)
@@ -190,7 +200,9 @@ class EnvProcess:
                              "the run from its last checkpoint, or train with --set env_process=false")
 
     def reset(self, seed: int | None = None) -> np.ndarray:
-        obs, reading = self._call("reset", seed)
+        done, self._done_reset = self._done_reset, None
+        # the child reset after the episode's end, with the generator this reset would use; a seed says otherwise
+        obs, reading = done[1] if done is not None and seed is None else self._call("reset", seed)
         if self.probe is not None:
             self.probe.last_pose, self.probe.dt = reading
         return obs
@@ -199,17 +211,19 @@ class EnvProcess:
         self._send("step", action)
 
     def step_wait(self) -> StepResult:
-        obs, reward, terminated, truncated, info, reading = self._receive()
+        obs, reward, terminated, truncated, info, reading, self._done_reset = self._receive()
         if self.probe is not None:
             self.probe.last_pose, self.probe.last_components = reading
         return obs, reward, terminated, truncated, info
 
     @property
     def rng_state(self) -> dict[str, Any]:
-        return self._call("get_rng")
+        """The generator's state before the next reset (before the one the child has done already, if any)."""
+        return self._done_reset[0] if self._done_reset is not None else self._call("get_rng")
 
     @rng_state.setter
     def rng_state(self, state: dict[str, Any]) -> None:
+        self._done_reset = None  # the next reset draws from this state
         self._call("set_rng", state)
 
     def close(self) -> None:

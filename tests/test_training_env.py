@@ -13,7 +13,7 @@ from arise.config import validate
 from arise.errors import EnvError, SimulatorError
 from arise.log import read_csv
 from arise.train import Trainer, resume, train
-from arise.training_env import EnvProcess, InProcessEnv, _send_error
+from arise.training_env import EnvProcess, InProcessEnv, _send_error, _unpickled
 
 from .test_resume import BASE
 
@@ -28,11 +28,13 @@ def test_a_child_process_steps_and_reads_the_body_as_this_process_does(name: str
         assert child.probe.pose() == here_pose and child.probe.dt == here.probe.dt
         actions = np.random.default_rng(0).uniform(-1, 1, (150, *here.action_space.shape)).astype(np.float32)
         resets = 0
-        for action in actions:
+        for i, action in enumerate(actions):
+            action = action.astype(np.float64) if i % 3 == 0 else action  # not float32: sent as a pickle
             child.step_async(action)
             here.step_async(action)
             (child_obs, *child_rest), (here_obs, *here_rest) = child.step_wait(), here.step_wait()
             np.testing.assert_array_equal(child_obs, here_obs)
+            assert child_obs.dtype == here_obs.dtype
             assert child_rest[:3] == here_rest[:3]  # reward, terminated, truncated
             assert child.probe.pose() == here.probe.pose()
             assert child.probe.components({}) == here.probe.components(here_rest[3])
@@ -122,6 +124,6 @@ class _ErrorHoldingALock(Exception):
 def test_an_error_that_cannot_be_pickled_reaches_the_parent_as_its_text() -> None:
     child_end, parent_end = Pipe()
     _send_error(child_end, _ErrorHoldingALock())
-    status, error = parent_end.recv()
+    status, error = _unpickled(parent_end.recv_bytes())
     assert status == "error" and isinstance(error, RuntimeError)
     assert str(error) == "_ErrorHoldingALock: the simulator's handle is gone"

@@ -28,8 +28,9 @@ StepResult = tuple[np.ndarray, float, bool, bool, dict[str, Any]]
 
 # Messages between the processes are bytes behind a one-byte kind. A step's action, and its reply where no reset
 # followed, travel RAW (float32 action; float64 reward, terminated, truncated, pose and components, then the
-# observation in its space's dtype); anything else is PICKLED. Raw steps cost the loop ~60 us less a step than
-# pickles did (0.094 -> 0.030 ms on the PyBullet humanoid, a DDPG update between each step's send and receive).
+# observation in its space's dtype); anything else is PICKLED. On the PyBullet humanoid, a DDPG update between each
+# step's send and receive, the parent's send + receive took 0.094 ms as pickles, 0.060 raw; the loop's env share
+# fell 0.11 -> 0.06 ms a step (benchmarks/throughput.py).
 _RAW, _PICKLED = b"r", b"p"
 
 
@@ -118,7 +119,7 @@ def _reset(env: InProcessEnv, seed: int | None) -> tuple[np.ndarray, tuple[Pose,
 
 
 def _serve(conn: Connection, name: str, registration: str) -> None:
-    """The child's loop: one reply per command, ("ok", result) or ("error", exception)."""
+    """The child's loop: one reply per command, a raw step or a pickled ("ok", result) / ("error", exception)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops, then closes us
     try:
         if registration:
@@ -139,7 +140,8 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
         except EOFError:  # the parent is gone
             break
         if data[:1] == _RAW:
-            command, argument = "step", np.frombuffer(data, np.float32, offset=1).reshape(env.action_space.shape)
+            # a copy: an env may write into its action, and frombuffer's view is read-only
+            command, argument = "step", np.frombuffer(data, np.float32, offset=1).reshape(env.action_space.shape).copy()
         else:
             command, argument = _unpickled(data)
         try:
@@ -278,7 +280,7 @@ class EnvProcess:
     def close(self) -> None:
         if self._process.poll() is None:
             try:
-                self._conn.send_bytes(_PICKLED + pickle.dumps(("close", None)))
+                _send_pickled(self._conn, ("close", None))
                 self._process.wait(timeout=10)
             except (OSError, subprocess.TimeoutExpired):
                 self._process.kill()

@@ -65,7 +65,7 @@ def test_ddpg_nets_with_batch_norm_in_bf16_are_close_to_float32(training: bool) 
     for low in (False, True):  # each net afresh, so that both start from the same running statistics
         actor, critic, obs, action = ddpg_nets()
         q, trace = critic.forward_traced(obs, action, training, low_precision=low)  # the critic alone, on given actions
-        state_trace, joint_activations = trace
+        state_trace, joint_activations, _ = trace
         hidden_dtype = torch.bfloat16 if low else torch.float32
         assert [t.dtype for t in (*state_trace[0][:2], *joint_activations)] == [hidden_dtype] * 4
         assert q.dtype == torch.float32  # the head is float32

@@ -50,8 +50,12 @@ class TensorBatch(NamedTuple):
 
 def as_tensors(batch: Batch, device: torch.device) -> TensorBatch:
     """The arrays an update reads, on `device` (on the CPU they share the arrays' memory: no copy)."""
+    on_cpu = device.type == "cpu"
+
     def tensor(array: np.ndarray | None) -> torch.Tensor | None:
-        return None if array is None else torch.from_numpy(array).to(device)
+        if array is None:
+            return None
+        return torch.from_numpy(array) if on_cpu else torch.from_numpy(array).to(device)
 
     return TensorBatch(*(tensor(x) for x in batch[:5]), tensor(batch.weights), tensor(batch.discounts))
 

@@ -26,6 +26,14 @@ Layer = tuple[torch.Tensor, torch.Tensor]
 _FUSED_BF16_LINEAR_RELU = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
 
 
+ALL_COLUMNS = slice(None)
+
+
+def in_dtype(x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """x in `dtype`; no call where it is already (a no-op .to() costs ~1 us, a few dozen times an update)."""
+    return x if x.dtype == dtype else x.to(dtype)
+
+
 def linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     """relu(x W' + b) in x's dtype."""
     if _FUSED_BF16_LINEAR_RELU and x.dtype == torch.bfloat16:
@@ -35,7 +43,7 @@ def linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> to
 
 def relu_stack_forward(hidden: list[Layer], x: torch.Tensor) -> list[torch.Tensor]:
     """[x, relu(x W1' + b1), ...]: every layer's input and the last output, kept for backward."""
-    x = x.to(hidden[0][0].dtype)
+    x = in_dtype(x, hidden[0][0].dtype)
     activations = [x]
     for weight, bias in hidden:
         x = linear_relu(x, weight, bias)
@@ -43,37 +51,41 @@ def relu_stack_forward(hidden: list[Layer], x: torch.Tensor) -> list[torch.Tenso
     return activations
 
 
+def linear_relu_backward(weight: torch.Tensor, inputs: torch.Tensor, output: torch.Tensor, grad: torch.Tensor,
+                         weight_grads: list[torch.Tensor] | None, input_columns: slice | None) -> torch.Tensor | None:
+    """Back through output = relu(inputs W' + b) from dLoss/doutput (in the layer's dtype): appends (db, dW)
+    to weight_grads when it is given, and returns dLoss/d(inputs' columns `input_columns`), None for None."""
+    grad = torch.ops.aten.threshold_backward(grad, output, 0)  # ReLU': grad where output > 0
+    if weight_grads is not None:
+        weight_grads += [grad.sum(0, dtype=torch.float32), grad.t() @ inputs]
+    if input_columns is None:
+        return None
+    return grad @ (weight if input_columns == ALL_COLUMNS else weight[:, input_columns])
+
+
 def relu_stack_backward(hidden: list[Layer], activations: list[torch.Tensor], grad: torch.Tensor,
                         weight_grads: list[torch.Tensor] | None,
-                        input_columns: slice | None = slice(None)) -> torch.Tensor | None:
+                        input_columns: slice | None = ALL_COLUMNS) -> torch.Tensor | None:
     """Back through ReLU layers from dLoss/d(last output): appends (db, dW) pairs to weight_grads
     (last layer first) when it is given, and returns the gradient with respect to the stack's
     input columns `input_columns` (None: no input gradient, the first layer's is never formed)."""
-    grad = grad.to(hidden[0][0].dtype)
+    grad = in_dtype(grad, hidden[0][0].dtype)
     for depth in range(len(hidden) - 1, -1, -1):
-        weight, inputs, outputs = hidden[depth][0], activations[depth], activations[depth + 1]
-        grad = torch.ops.aten.threshold_backward(grad, outputs, 0)  # ReLU': grad where output > 0
-        if weight_grads is not None:
-            weight_grads += [grad.sum(0, dtype=torch.float32), grad.t() @ inputs]
-        if depth:
-            grad = grad @ weight
-        elif input_columns is None:
-            return None
-        else:
-            grad = grad @ weight[:, input_columns]
+        grad = linear_relu_backward(hidden[depth][0], activations[depth], activations[depth + 1], grad, weight_grads,
+                                    input_columns if depth == 0 else ALL_COLUMNS)
     return grad
 
 
 def head_forward(head: Layer, features: torch.Tensor) -> torch.Tensor:
     weight, bias = head
-    return torch.addmm(bias, features.float(), weight.t())
+    return torch.addmm(bias, in_dtype(features, torch.float32), weight.t())
 
 
 def head_backward(head: Layer, features: torch.Tensor, grad: torch.Tensor,
                   weight_grads: list[torch.Tensor] | None) -> torch.Tensor:
     """dLoss/dfeatures given dLoss/doutput (float32); appends (db, dW) when weight_grads is given."""
     if weight_grads is not None:
-        weight_grads += [grad.sum(0), grad.t() @ features.float()]
+        weight_grads += [grad.sum(0), grad.t() @ in_dtype(features, torch.float32)]
     return grad @ head[0]
 
 

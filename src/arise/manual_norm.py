@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from arise.manual import relu_stack_backward, relu_stack_forward
+from arise.manual import ALL_COLUMNS, in_dtype, linear_relu, linear_relu_backward
 
 # (weight, bias, batch norm or None) of one hidden block
 NormBlock = tuple[torch.Tensor, torch.Tensor, nn.BatchNorm1d | None]
@@ -25,10 +25,10 @@ def norm_stack_forward(blocks: list[NormBlock], x: torch.Tensor,
                        training: bool) -> tuple[torch.Tensor, list[BlockTrace]]:
     """The stack's output and its trace. Training mode normalises with the batch's statistics and
     moves the running ones (as nn.BatchNorm1d.train() does); eval mode uses the running ones."""
-    x = x.to(blocks[0][0].dtype)
+    x = in_dtype(x, blocks[0][0].dtype)
     trace: list[BlockTrace] = []
     for weight, bias, norm in blocks:
-        hidden = relu_stack_forward([(weight, bias)], x)[-1]
+        hidden = linear_relu(x, weight, bias)
         if norm is None:
             trace.append((x, hidden, None, None))
             x = hidden
@@ -47,14 +47,13 @@ def norm_stack_backward(blocks: list[NormBlock], trace: list[BlockTrace], grad: 
     """Back through a training-mode stack from dLoss/d(output): appends each block's gradients, last
     block first, each block as (batch-norm shift, scale,) linear bias, weight. No input gradient: the
     stacks this serves start at the observation."""
-    grad = grad.to(blocks[0][0].dtype)
+    grad = in_dtype(grad, blocks[0][0].dtype)
     for depth in range(len(blocks) - 1, -1, -1):
-        (weight, bias, norm), (inputs, hidden, mean, inverse_std) = blocks[depth], trace[depth]
+        (weight, _, norm), (inputs, hidden, mean, inverse_std) = blocks[depth], trace[depth]
         if norm is not None:  # a column slice (the DDPG critic's state columns) would take its slow path: 9x
             grad, grad_scale, grad_shift = torch.ops.aten.native_batch_norm_backward(
                 grad.contiguous(), hidden, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True,
                 norm.eps, [True, True, True])
             weight_grads += [grad_shift, grad_scale]
         # the Linear -> ReLU part; the first block's input gradient is never formed
-        grad = relu_stack_backward([(weight, bias)], [inputs, hidden], grad, weight_grads,
-                                   slice(None) if depth else None)
+        grad = linear_relu_backward(weight, inputs, hidden, grad, weight_grads, ALL_COLUMNS if depth else None)

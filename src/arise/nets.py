@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from arise.flat import cached_views, flat_view, module_layers
-from arise.manual import Layer, head_backward, head_forward, relu_stack_backward, relu_stack_forward
+from arise.manual import Layer, head_backward, head_forward, in_dtype, relu_stack_backward, relu_stack_forward
 from arise.manual_norm import NormBlock, norm_stack_backward, norm_stack_forward
 
 FINAL_LAYER_INIT = 3e-3  # Lillicrap et al. §7: final layers U(-3e-3, 3e-3)
@@ -119,6 +119,7 @@ class DeterministicActor(nn.Module):
         """The action and what backward_traced needs; batch norm in train or eval mode."""
         hidden, head = self.blocks(low_precision)
         features, trace = norm_stack_forward(hidden, obs, training)
+        features = in_dtype(features, torch.float32)  # the head's input, cast once for its forward and backward
         action = head_forward(head, features).tanh_()
         return action, (trace, features, action)
 
@@ -169,9 +170,10 @@ class LateActionCritic(nn.Module):
         """Q [B] and what backward_traced needs; batch norm in train or eval mode."""
         state_path, joint, head = self.blocks(low_precision)
         features, state_trace = norm_stack_forward(state_path, obs, training)
-        joint_input = torch.cat([features, action.to(features.dtype)], dim=-1)
+        joint_input = torch.cat([features, in_dtype(action, features.dtype)], dim=-1)
         joint_activations = relu_stack_forward(joint, joint_input)
-        return head_forward(head, joint_activations[-1]).squeeze(-1), (state_trace, joint_activations)
+        head_input = in_dtype(joint_activations[-1], torch.float32)  # cast once for the head's forward and backward
+        return head_forward(head, head_input).squeeze(-1), (state_trace, joint_activations, head_input)
 
     def backward_traced(self, trace: tuple, grad_q: torch.Tensor, weight_grads: bool = True, *,
                         low_precision: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -179,10 +181,10 @@ class LateActionCritic(nn.Module):
         shape [B] (training mode). With weight_grads=False only the action gradient is computed (the
         actor's step, eq. 4)."""
         state_path, joint, head = self.blocks(low_precision)
-        state_trace, joint_activations = trace
+        state_trace, joint_activations, head_input = trace
         features = self.joint[0].in_features - self.act_dim  # the state path's width; the action's columns follow
         grads: list[torch.Tensor] = []
-        grad = head_backward(head, joint_activations[-1], grad_q.unsqueeze(-1), grads if weight_grads else None)
+        grad = head_backward(head, head_input, grad_q.unsqueeze(-1), grads if weight_grads else None)
         if not weight_grads:  # through the joint layer's action columns only
             return relu_stack_backward(joint, joint_activations, grad, None, slice(features, None)).float(), []
         grad_joint = relu_stack_backward(joint, joint_activations, grad, grads)

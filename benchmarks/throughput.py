@@ -146,7 +146,7 @@ def update_flops(trainer: Trainer, config: RunConfig) -> float:
 def matmul_flops_per_s(config: RunConfig, seconds: float = 1.0) -> float:
     """This core's throughput on a [batch, first hidden] x [first hidden, second hidden] product in
     the case's precision: the size that dominates its update."""
-    dtype = torch.bfloat16 if config.precision == "bf16" else torch.float32
+    dtype = torch.bfloat16 if config.low_precision else torch.float32
     k, n = config.critic_layers[0], config.critic_layers[-1]
     a, b = torch.randn(config.batch_size, k).to(dtype), torch.randn(k, n).to(dtype)
     for _ in range(10):

@@ -266,7 +266,7 @@ class RunConfig(BaseModel):
         if not self.train and not self.load_weights:
             raise ValueError("train is false but load_weights is false: there is nothing to "
                              "evaluate; set load_weights and weights_path")
-        if self.precision == "bf16" and self.algorithm == "ddpg" and self.dropout > 0:
+        if self.low_precision and self.algorithm == "ddpg" and self.dropout > 0:
             raise ValueError("precision bf16 runs DDPG's hand-derived update, which has no dropout; set dropout 0 "
                              "or precision fp32")
         return self
@@ -278,6 +278,11 @@ class RunConfig(BaseModel):
     @property
     def torch_device(self) -> str:
         return {"gpu": "cuda"}.get(self.device, self.device)
+
+    @property
+    def low_precision(self) -> bool:
+        """Whether updates run their hidden layers on bfloat16 copies of the weights (precision bf16)."""
+        return self.precision == "bf16"
 
     @property
     def trains_symmetry_loss(self) -> bool:

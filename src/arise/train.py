@@ -103,7 +103,7 @@ def check_device(config: RunConfig) -> str:
     elif device == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device '{config.device}' requested but CUDA is not available here; "
                           "use --set device=cpu (or auto)")
-    if device == "cpu" and config.precision == "bf16" and not runtime.cpu_has_bf16_products():
+    if device == "cpu" and config.low_precision and not runtime.cpu_has_bf16_products():
         raise ConfigError(f"precision bf16 needs a CPU with bfloat16 matrix units (AVX512-BF16 or AMX); this one has "
                           f"{torch.backends.cpu.get_cpu_capability()} without them, where bf16 products run 3-65x "
                           "slower than float32: use --set precision=fp32 (a resume may change it)")

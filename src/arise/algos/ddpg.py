@@ -129,7 +129,7 @@ class DDPG:
                        weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The same two steps with the chain rule written out (manual_norm.py), batch norm in train
         mode as autograd's path has it: the critic's statistics move in both steps, as there."""
-        n, low = obs.shape[0], self.config.precision == "bf16"
+        n, low = obs.shape[0], self.config.low_precision
         q, trace = self.critic.forward_traced(obs, actions, low_precision=low)
         error = q - target if weights is None else (q - target) * weights
         _, critic_grads = self.critic.backward_traced(trace, error * (2.0 / n), low_precision=low)  # d/dQ of eq. 5
@@ -151,7 +151,7 @@ class DDPG:
         limit (truncation) does not, so truncated transitions still bootstrap. `discounts` replaces
         gamma per transition for n-step returns (buffers.py)."""
         if self._by_hand:  # the target networks in eval mode (batch norm on running statistics)
-            low = self.config.precision == "bf16"
+            low = self.config.low_precision
             next_action, _ = self.actor_target.forward_traced(next_obs, low, training=False)
             next_q, _ = self.critic_target.forward_traced(next_obs, range_normalize(next_action, self.action_range),
                                                           training=False, low_precision=low)

@@ -117,7 +117,7 @@ class SAC:
         """One step of each loss above, the chain rule written out (manual.py; the autograd form
         of the same update is the reference in tests/test_manual.py)."""
         obs, actions, rewards, next_obs, terminated, weights, discounts = as_tensors(batch, self.device)
-        low, n = self.config.precision == "bf16", rewards.shape[0]
+        low, n = self.config.low_precision, rewards.shape[0]
         alpha = self.alpha
 
         target = self.td_target(rewards, next_obs, terminated, low, discounts)

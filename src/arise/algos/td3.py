@@ -81,7 +81,7 @@ class TD3:
         the same update is the reference in tests/test_manual.py)."""
         c = self.config
         obs, actions, rewards, next_obs, terminated, weights, discounts = as_tensors(batch, self.device)
-        low, n = c.precision == "bf16", rewards.shape[0]
+        low, n = c.low_precision, rewards.shape[0]
 
         target = self.td_target(rewards, next_obs, terminated, low, discounts)
         q, critic_loss, self.td_errors = critics_step(self.critic, self.critic_optimizer, obs, actions, target,

@@ -25,6 +25,10 @@ Layer = tuple[torch.Tensor, torch.Tensor]
 # [64, 400] x [400, 300]), the bias added in float32 before the output is rounded
 _FUSED_BF16_LINEAR_RELU = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
 
+# operators called by their overload, not through torch.ops' overload resolution (~0.3-0.7 us a call)
+_linear_pointwise = torch.ops.mkldnn._linear_pointwise.default
+_threshold_backward = torch.ops.aten.threshold_backward.default
+
 
 ALL_COLUMNS = slice(None)
 
@@ -37,7 +41,7 @@ def in_dtype(x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
 def linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     """relu(x W' + b) in x's dtype."""
     if _FUSED_BF16_LINEAR_RELU and x.dtype == torch.bfloat16:
-        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
+        return _linear_pointwise(x, weight, bias, "relu", [], "")
     return torch.addmm(bias, x, weight.t()).relu_()
 
 
@@ -55,7 +59,7 @@ def linear_relu_backward(weight: torch.Tensor, inputs: torch.Tensor, output: tor
                          weight_grads: list[torch.Tensor] | None, input_columns: slice | None) -> torch.Tensor | None:
     """Back through output = relu(inputs W' + b) from dLoss/doutput (in the layer's dtype): appends (db, dW)
     to weight_grads when it is given, and returns dLoss/d(inputs' columns `input_columns`), None for None."""
-    grad = torch.ops.aten.threshold_backward(grad, output, 0)  # ReLU': grad where output > 0
+    grad = _threshold_backward(grad, output, 0)  # ReLU': grad where output > 0
     if weight_grads is not None:
         weight_grads += [grad.sum(0, dtype=torch.float32), grad.t() @ inputs]
     if input_columns is None:
@@ -123,7 +127,7 @@ def twin_backward(hidden: list[Layer], head: Layer, activations: list[torch.Tens
     grad = (grad_q.unsqueeze(-1) * head[0]).to(last.dtype)  # [2, B, H]
     for depth in range(len(hidden) - 1, 0, -1):
         weight, inputs, outputs = hidden[depth][0], as_twins(activations[depth]), activations[depth + 1]
-        grad = torch.ops.aten.threshold_backward(grad, outputs, 0)
+        grad = _threshold_backward(grad, outputs, 0)
         if weight_grads:
             grads += [grad.sum(1, dtype=torch.float32), torch.bmm(grad.transpose(1, 2), inputs)]
         grad = torch.bmm(grad, weight)

@@ -15,6 +15,8 @@ from torch import nn
 
 from arise.manual import ALL_COLUMNS, in_dtype, linear_relu, linear_relu_backward
 
+_native_batch_norm_backward = torch.ops.aten.native_batch_norm_backward.default  # by its overload: see manual.py
+
 # (weight, bias, batch norm or None) of one hidden block
 NormBlock = tuple[torch.Tensor, torch.Tensor, nn.BatchNorm1d | None]
 # what backward needs of one block: its input, its ReLU output, batch norm's batch mean and 1/std
@@ -33,7 +35,7 @@ def norm_stack_forward(blocks: list[NormBlock], x: torch.Tensor,
             trace.append((x, hidden, None, None))
             x = hidden
             continue
-        out, mean, inverse_std = torch.ops.aten.native_batch_norm(
+        out, mean, inverse_std = torch.native_batch_norm(
             hidden, norm.weight, norm.bias, norm.running_mean, norm.running_var, training, norm.momentum, norm.eps)
         if training:
             norm.num_batches_tracked.add_(1)
@@ -51,7 +53,7 @@ def norm_stack_backward(blocks: list[NormBlock], trace: list[BlockTrace], grad: 
     for depth in range(len(blocks) - 1, -1, -1):
         (weight, _, norm), (inputs, hidden, mean, inverse_std) = blocks[depth], trace[depth]
         if norm is not None:  # a column slice (the DDPG critic's state columns) would take its slow path: 9x
-            grad, grad_scale, grad_shift = torch.ops.aten.native_batch_norm_backward(
+            grad, grad_scale, grad_shift = _native_batch_norm_backward(
                 grad.contiguous(), hidden, norm.weight, norm.running_mean, norm.running_var, mean, inverse_std, True,
                 norm.eps, [True, True, True])
             weight_grads += [grad_shift, grad_scale]

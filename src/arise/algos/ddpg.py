@@ -130,6 +130,8 @@ class DDPG:
         """The same two steps with the chain rule written out (manual_norm.py), batch norm in train
         mode as autograd's path has it: the critic's statistics move in both steps, as there."""
         n, low = obs.shape[0], self.config.low_precision
+        if low:  # cast once for the three passes that read it
+            obs = obs.to(torch.bfloat16)
         q, trace = self.critic.forward_traced(obs, actions, low_precision=low)
         error = q - target if weights is None else (q - target) * weights
         _, critic_grads = self.critic.backward_traced(trace, error * (2.0 / n), low_precision=low)  # d/dQ of eq. 5
@@ -152,6 +154,8 @@ class DDPG:
         gamma per transition for n-step returns (buffers.py)."""
         if self._by_hand:  # the target networks in eval mode (batch norm on running statistics)
             low = self.config.low_precision
+            if low:  # cast once for both passes
+                next_obs = next_obs.to(torch.bfloat16)
             next_action, _ = self.actor_target.forward_traced(next_obs, low, training=False)
             next_q, _ = self.critic_target.forward_traced(next_obs, range_normalize(next_action, self.action_range),
                                                           training=False, low_precision=low)

@@ -50,6 +50,8 @@ def test_a_child_process_steps_and_reads_the_body_as_this_process_does(name: str
             child.step_wait()
             if any(here.step_wait()[2:4]):
                 break
+        else:
+            raise AssertionError("no episode ended: the seeded reset below would not follow the child's own")
         np.testing.assert_array_equal(child.reset(seed=9), here.reset(seed=9))
         assert child.probe.pose() == here.probe.pose()
         child.rng_state = state = here.rng_state  # a resume sets the generator that draws the resets

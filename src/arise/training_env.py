@@ -34,6 +34,12 @@ StepResult = tuple[np.ndarray, float, bool, bool, dict[str, Any]]
 _RAW, _PICKLED = b"r", b"p"
 
 
+def _raw_numbers(component_names: tuple[str, ...] | None) -> int:
+    """How many float64 numbers a raw step reply carries: reward, terminated, truncated, and with a probe its pose
+    (x, y, height) and reward components."""
+    return 3 if component_names is None else 6 + len(component_names)
+
+
 class InProcessEnv:
     """The simulator in this process: `step_async` only keeps the action, `step_wait` steps."""
 
@@ -133,7 +139,9 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
         _send_error(conn, error)
         return
     probe, space = env.probe, env.observation_space
-    _send_pickled(conn, ("ok", (space, env.action_space, None if probe is None else probe.component_names)))
+    names = None if probe is None else probe.component_names
+    _send_pickled(conn, ("ok", (space, env.action_space, names)))
+    raw_numbers = _raw_numbers(names)
     while True:
         try:
             data = conn.recv_bytes()
@@ -152,7 +160,8 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
                 if probe is not None:
                     pose, components = probe.pose(), probe.components(info)
                     numbers += [pose.x, pose.y, pose.com_height, *components]
-                if not (terminated or truncated) and obs.dtype == space.dtype and obs.shape == space.shape:
+                raw = len(numbers) == raw_numbers and obs.dtype == space.dtype and obs.shape == space.shape
+                if raw and not (terminated or truncated):
                     conn.send_bytes(_RAW + np.array(numbers).tobytes() + obs.tobytes())
                     continue
                 # the loop resets after an episode's end: done here, it runs while the parent updates
@@ -197,7 +206,7 @@ class EnvProcess:
             self.close()
             raise
         self.probe = None if names is None else ReplayedProbe(names)
-        self._numbers = 3 if names is None else 6 + len(names)  # of a step's reply: see _RAW
+        self._numbers = _raw_numbers(names)
         # (generator state before it, (observation, probe reading)) of the reset the child did after an episode's end
         self._done_reset: tuple[dict[str, Any], tuple[np.ndarray, Any]] | None = None
 

@@ -132,7 +132,8 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
     """Random actions fall after ~25 steps on Humanoid-v5; the shipped policy stays up the whole
     1000-step episode, and walks: >= 6000 is the walking threshold."""
     result = three_evaluation_episodes(shipped("humanoid-mujoco"))
-    assert result.mean_length == 1000 and result.mean >= 6000  # walking; shipped at 2.3M steps: 6,173 here
+    assert result.mean_length == 1000 and result.mean >= 6000  # walking; shipped at 875k steps: 6,430 here
+    assert result.mean_metric("distance") >= 20.0  # 22.8 m here; the policy shipped before it walked 18.9 m
 
 
 def test_shipped_pybullet_humanoid_policy_walks_forward() -> None:

@@ -21,12 +21,12 @@ import torch
 Layer = tuple[torch.Tensor, torch.Tensor]
 
 # oneDNN's fused linear + bias + ReLU for bfloat16 layers where it runs them natively (AVX512-BF16, AMX): one call
-# instead of addmm (bias broadcast, product) and relu_, 5-6 us less a layer at DDPG's sizes (48 vs 53 us for
+# instead of addmm (bias broadcast, product) and relu_, 5-6 us less a layer at DDPG's sizes (46 vs 53 us for
 # [64, 400] x [400, 300]), the bias added in float32 before the output is rounded
 _FUSED_BF16_LINEAR_RELU = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
 
 # operators called by their overload, not through torch.ops' overload resolution (~0.3-0.7 us a call)
-_linear_pointwise = torch.ops.mkldnn._linear_pointwise.default
+_linear_pointwise = torch.ops.mkldnn._linear_pointwise.default if _FUSED_BF16_LINEAR_RELU else None
 _threshold_backward = torch.ops.aten.threshold_backward.default
 
 

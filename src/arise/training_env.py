@@ -87,8 +87,8 @@ class ReplayedProbe:
         return self.last_components
 
 
-def _send_pickled(conn: Connection, message: Any) -> None:
-    conn.send_bytes(_PICKLED + pickle.dumps(message))
+def _pickled(message: Any) -> bytes:
+    return _PICKLED + pickle.dumps(message)
 
 
 def _unpickled(data: bytes) -> Any:
@@ -98,10 +98,10 @@ def _unpickled(data: bytes) -> Any:
 def _send_error(conn: Connection, error: Exception) -> None:
     """("error", exception) for the parent to raise; its text where the exception cannot be pickled."""
     try:
-        message = pickle.dumps(("error", error))
+        message = _pickled(("error", error))
     except Exception:
-        message = pickle.dumps(("error", RuntimeError(f"{type(error).__name__}: {error}")))
-    conn.send_bytes(_PICKLED + message)
+        message = _pickled(("error", RuntimeError(f"{type(error).__name__}: {error}")))
+    conn.send_bytes(message)
 
 
 def _registration(name: str) -> str:
@@ -140,7 +140,7 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
         return
     probe, space = env.probe, env.observation_space
     names = None if probe is None else probe.component_names
-    _send_pickled(conn, ("ok", (space, env.action_space, names)))
+    conn.send_bytes(_pickled(("ok", (space, env.action_space, names))))
     raw_numbers = _raw_numbers(names)
     while True:
         try:
@@ -160,12 +160,12 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
                 if probe is not None:
                     pose, components = probe.pose(), probe.components(info)
                     numbers += [pose.x, pose.y, pose.com_height, *components]
-                raw = len(numbers) == raw_numbers and obs.dtype == space.dtype and obs.shape == space.shape
-                if raw and not (terminated or truncated):
+                ended = terminated or truncated
+                if not ended and len(numbers) == raw_numbers and obs.dtype == space.dtype and obs.shape == space.shape:
                     conn.send_bytes(_RAW + np.array(numbers).tobytes() + obs.tobytes())
                     continue
                 # the loop resets after an episode's end: done here, it runs while the parent updates
-                reset = (env.rng_state, _reset(env, None)) if terminated or truncated else None
+                reset = (env.rng_state, _reset(env, None)) if ended else None
                 reply: Any = (obs, numbers, reset)
             elif command == "reset":
                 reply = _reset(env, argument)
@@ -179,7 +179,7 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
         except Exception as error:  # the parent raises it
             _send_error(conn, error)
             continue
-        _send_pickled(conn, ("ok", reply))
+        conn.send_bytes(_pickled(("ok", reply)))
     env.close()
     conn.close()
 
@@ -215,7 +215,7 @@ class EnvProcess:
         return self._receive()
 
     def _send(self, command: str, argument: Any) -> None:
-        self._send_bytes(_PICKLED + pickle.dumps((command, argument)))
+        self._send_bytes(_pickled((command, argument)))
 
     def _send_bytes(self, data: bytes) -> None:
         try:
@@ -289,7 +289,7 @@ class EnvProcess:
     def close(self) -> None:
         if self._process.poll() is None:
             try:
-                _send_pickled(self._conn, ("close", None))
+                self._conn.send_bytes(_pickled(("close", None)))
                 self._process.wait(timeout=10)
             except (OSError, subprocess.TimeoutExpired):
                 self._process.kill()

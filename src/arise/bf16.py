@@ -23,6 +23,10 @@ class Bf16Copy:
         self.data: torch.Tensor | None = None  # allocated on first use: float32 runs never need it
         self.version: tuple[int, ...] = ()
 
+    def invalidate(self) -> None:
+        """The next get() casts anew: another process wrote the original (version counters are per process)."""
+        self.version = ()
+
     def get(self) -> torch.Tensor:
         version = (self.flat._version, *(p._version for p in self.params))
         if self.data is None or version != self.version:

@@ -54,13 +54,20 @@ def module_layers(module: nn.Module, linears: list[nn.Linear], source: torch.Ten
              flat_view(module, source, m.bias, tuple(m.bias.shape))) for m in linears]
 
 
-def flatten_parameters(module: nn.Module) -> torch.Tensor:
+def flatten_parameters(module: nn.Module, place: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
     """Make every parameter of `module` a view into one contiguous tensor, and return it. The order
     in it is the module's `flat_order()` where it has one (fused layers are then one view, see
-    TwinQCritic), else parameters() order."""
+    TwinQCritic), else parameters() order. `place` puts that tensor, and each buffer, where it
+    returns them (shared memory: remote_targets.py); a flattened module can be flattened again so."""
     params = module.flat_order() if hasattr(module, "flat_order") else list(module.parameters())
     with torch.no_grad():
         flat = torch.cat([p.detach().reshape(-1) for p in params])
+        if place is not None:
+            flat = place(flat)
+            for owner in module.modules():
+                for name, buffer in owner._buffers.items():
+                    if buffer is not None:
+                        owner._buffers[name] = place(buffer)
         offsets, offset = {}, 0
         for p in params:
             p.data = flat[offset:offset + p.numel()].view_as(p)

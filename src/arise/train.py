@@ -25,7 +25,7 @@ from arise import checkpoint, runlock, runtime
 from arise.algos import Algorithm, make_algorithm
 from arise.best import BestChoice, Verdict
 from arise.bodies import BodyProbe, EpisodeTracker, component_names, make_probe, metric_names
-from arise.buffers import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
+from arise.buffers import Batch, PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.config import READ_ONLY_BY, RunConfig, differing_keys, dump, ignored_keys, is_whole_number, validate
 from arise.envs import NonFiniteGuard, make_env, resolve, space_dims
 from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError, SimulatorError
@@ -42,6 +42,7 @@ from arise.log import (
 )
 from arise.mirror import mirror_for
 from arise.policy import policy_payload
+from arise.remote_targets import remote_targets_for
 from arise.runtime import configure, ram_bytes
 from arise.training_env import training_env
 
@@ -204,6 +205,9 @@ class Trainer:
         self.obs_dim, self.act_dim = space_dims(self.env)
         self.agent = make_algorithm(config.model_copy(update={"device": self.device}), self.obs_dim,
                                     self.act_dim, config.seed)
+        self.remote_targets = remote_targets_for(self.agent, self.env, config)
+        if self.remote_targets is not None:
+            self.agent.remote_targets = self.remote_targets
         if config.load_weights and not resuming:  # a resume's own checkpoint replaces them: their file may be gone
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
         self.min_memory = config.batch_size  # transitions needed before updates (after warm_up steps)
@@ -512,6 +516,9 @@ class Trainer:
         """One env step of training: act, store the transition, update (with env_process, the update owed for
         the previous step runs while this one is stepped), and end the episode where it ends."""
         c = self.config
+        batch = self._batch() if tally.owed else None
+        if batch is not None and self.remote_targets is not None:  # the child computes its targets while we act
+            self.remote_targets.request(batch)
         if self.step < c.warm_up and c.random_warm_up:
             action = self.env.action_space.sample().astype(np.float32)
         else:
@@ -519,8 +526,8 @@ class Trainer:
             if not np.isfinite(action).all():
                 self._diverged("its policy returned a non-finite action")
         self.env.step_async(action)
-        if tally.owed:
-            self._counted_update(tally)
+        if batch is not None:
+            self._counted_update(tally, batch)
         next_obs, reward, terminated, truncated, info = self.env.step_wait()
         self.step += 1
         if (field := self.guard.check(next_obs, reward)) is not None:
@@ -550,8 +557,8 @@ class Trainer:
         else:
             self.obs = next_obs
 
-    def _counted_update(self, tally: EpochTally) -> None:
-        self._update(tally.losses)
+    def _counted_update(self, tally: EpochTally, batch: Batch | None = None) -> None:
+        self._update(tally.losses, self._batch() if batch is None else batch)
         tally.updates, tally.owed = tally.updates + 1, False
 
     def _epoch_row(self, epoch: int, steps: int, elapsed: float, tally: EpochTally) -> dict[str, Any]:
@@ -577,11 +584,13 @@ class Trainer:
         self.agent.observe(obs)
         self.agent.observe(self.mirror.obs(obs))
 
-    def _update(self, losses: dict[str, float]) -> None:
-        """One update from a sampled batch; its losses are added to `losses`."""
+    def _batch(self) -> Batch:
+        """A sampled batch for an update, half of it mirrored with mirror_augmentation."""
         batch = self.memory.samples(self.config.batch_size)
-        if self.config.mirror_augmentation:
-            batch = self.mirror.batch(batch)
+        return self.mirror.batch(batch) if self.config.mirror_augmentation else batch
+
+    def _update(self, losses: dict[str, float], batch: Batch) -> None:
+        """One update from `batch`; its losses are added to `losses`."""
         for key, value in self.agent.update(batch).items():
             losses[key] = losses.get(key, 0.0) + value
         if batch.indices is not None:  # prioritised replay: new priorities from the TD errors

@@ -32,6 +32,9 @@ StepResult = tuple[np.ndarray, float, bool, bool, dict[str, Any]]
 # step's send and receive, the parent's send + receive took 0.094 ms as pickles, 0.060 raw; the loop's env share
 # fell 0.11 -> 0.06 ms a step (benchmarks/throughput.py).
 _RAW, _PICKLED = b"r", b"p"
+# With DDPG's targets computed in the child (remote_targets.py): the request to compute them (the batch is in shared
+# memory), and the reply that they are there
+_TARGETS, _TARGETS_DONE = b"t", b"d"
 
 
 def _raw_numbers(component_names: tuple[str, ...] | None) -> int:
@@ -142,11 +145,20 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
     names = None if probe is None else probe.component_names
     conn.send_bytes(_pickled(("ok", (space, env.action_space, names))))
     raw_numbers = _raw_numbers(names)
+    targets: Any = None  # a remote_targets.TargetWorker, once the parent asks for one
     while True:
         try:
             data = conn.recv_bytes()
         except EOFError:  # the parent is gone
             break
+        if data == _TARGETS:  # the parent acts meanwhile, then sends the step
+            try:
+                targets.compute()
+            except Exception as error:  # the parent raises it
+                _send_error(conn, error)
+                continue
+            conn.send_bytes(_TARGETS_DONE)
+            continue
         if data[:1] == _RAW:
             # a copy: an env may write into its action, and frombuffer's view is read-only
             command, argument = "step", np.frombuffer(data, np.float32, offset=1).reshape(env.action_space.shape).copy()
@@ -174,6 +186,10 @@ def _serve(conn: Connection, name: str, registration: str) -> None:
             elif command == "set_rng":
                 env.rng_state = argument
                 reply = None
+            elif command == "targets":
+                from arise.remote_targets import TargetWorker  # torch, only in a child that computes targets
+
+                targets, reply = TargetWorker(argument), None
             else:  # "close"
                 break
         except Exception as error:  # the parent raises it
@@ -260,6 +276,21 @@ class EnvProcess:
             self._send_bytes(_RAW + action.tobytes())
         else:
             self._send("step", action)
+
+    def start_targets(self, spec: Any) -> None:
+        """Have the child compute DDPG's targets on request (a remote_targets.TargetSpec)."""
+        self._call("targets", spec)
+
+    def request_targets(self) -> None:
+        """Start computing the targets of the batch in shared memory; the next reply is theirs (targets_wait)."""
+        self._send_bytes(_TARGETS)
+
+    def targets_wait(self) -> None:
+        """Until the requested targets are in shared memory."""
+        data = self._receive_bytes()
+        if data != _TARGETS_DONE:
+            self._payload(data)  # the child's error, raised here
+            raise SimulatorError(f"the process stepping {self.name} answered a target request out of turn")
 
     def step_wait(self) -> StepResult:
         """The step's result; its info stays in the child, whose probe reads it (what the parent's ReplayedProbe

@@ -14,7 +14,9 @@ epsilon-greedy. docs/deviations.md lists every departure from the paper and the 
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from functools import partial
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -32,6 +34,9 @@ from arise.nets import (
     weighted_mse,
 )
 from arise.noise import epsilon_at, make_noise, schedule_learning_rates, scheduled_noise_scale
+
+if TYPE_CHECKING:
+    from arise.remote_targets import RemoteTargets
 
 ACTION_RANGE = 2.0  # actions live in [-1, 1] inside the algorithm
 
@@ -67,6 +72,8 @@ class DDPG:
                                 dt=config.ou_dt, rng=np.random.default_rng(seed + 1))
         self.epoch = 0
         self.begin_epoch(0)
+        # with env_process, the targets of a requested batch come from the env's process (remote_targets.py)
+        self.remote_targets: RemoteTargets | None = None
 
     # --- the Algorithm contract ----------------------------------------------------------------
     def begin_epoch(self, epoch: int) -> None:
@@ -103,9 +110,11 @@ class DDPG:
             self.actor.train()
             self.critic.train()
 
-        target = self.td_target(rewards, next_obs, terminated, discounts)
+        remote = self.remote_targets
+        targets = remote.take if remote is not None and remote.pending else partial(
+            self.td_target, rewards, next_obs, terminated, discounts)
         step = self._steps_by_hand if self._by_hand else self._steps_by_autograd
-        critic_loss, actor_loss, q = step(obs, actions, target, weights)
+        critic_loss, actor_loss, q, target = step(obs, actions, targets, weights)
         self.td_errors = (q - target).abs().numpy(force=True)  # for prioritised replay
         assert q.shape == target.shape == (n,), f"TD shapes {q.shape} vs {target.shape}"
 
@@ -114,37 +123,40 @@ class DDPG:
         critic_value, actor_value, q_mean = torch.stack([critic_loss, actor_loss, q.mean()]).tolist()
         return {"critic_loss": critic_value, "actor_loss": actor_value, "q_mean": q_mean}
 
-    def _steps_by_autograd(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor,
-                           weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _steps_by_autograd(self, obs: torch.Tensor, actions: torch.Tensor, targets: Callable[[], torch.Tensor],
+                           weights: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+        target = targets()
         q = self.critic(obs, actions)
         critic_loss = weighted_mse(q, target, weights)  # eq. 5, the mean over the batch
         self.critic_optimizer.step(critic_loss)
         with no_weight_grads(self.critic):  # eq. 4: differentiated for the actor's weights only
             actor_loss = -self.critic(obs, range_normalize(self.actor(obs), self.action_range)).mean()
             self.actor_optimizer.step(actor_loss)
-        return critic_loss.detach(), actor_loss.detach(), q.detach()
+        return critic_loss.detach(), actor_loss.detach(), q.detach(), target
 
     @torch.no_grad()
-    def _steps_by_hand(self, obs: torch.Tensor, actions: torch.Tensor, target: torch.Tensor,
-                       weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _steps_by_hand(self, obs: torch.Tensor, actions: torch.Tensor, targets: Callable[[], torch.Tensor],
+                       weights: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
         """The same two steps with the chain rule written out (manual_norm.py), batch norm in train
-        mode as autograd's path has it: the critic's statistics move in both steps, as there."""
+        mode as autograd's path has it: the critic's statistics move in both steps, as there. The two
+        forward passes that need no target come first: remote targets are computed meanwhile."""
         n, low = obs.shape[0], self.config.low_precision
         if low:  # cast once for the three passes that read it
             obs = obs.to(torch.bfloat16)
         q, trace = self.critic.forward_traced(obs, actions, low_precision=low)
+        action, actor_trace = self.actor.forward_traced(obs, low)  # the critic's step leaves the actor be
+        target = targets()
         error = q - target if weights is None else (q - target) * weights
         _, critic_grads = self.critic.backward_traced(trace, error * (2.0 / n), low_precision=low)  # d/dQ of eq. 5
         self.critic_optimizer.apply(critic_grads)
 
-        action, actor_trace = self.actor.forward_traced(obs, low)
         q_policy, trace = self.critic.forward_traced(obs, range_normalize(action, self.action_range), low_precision=low)
         grad_action, _ = self.critic.backward_traced(trace, torch.full_like(q_policy, -1.0 / n), weight_grads=False,
                                                      low_precision=low)
         if self.action_range is not None:
             grad_action = grad_action / self.action_range  # d/da of range_normalize
         self.actor_optimizer.apply(self.actor.backward_traced(actor_trace, grad_action, low))  # eq. 4
-        return weighted_mse(q, target, weights), -q_policy.mean(), q
+        return weighted_mse(q, target, weights), -q_policy.mean(), q, target
 
     @torch.no_grad()
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,

@@ -1,0 +1,153 @@
+"""DDPG's TD targets computed in the env's child process (`env_process: true`), beside the update.
+
+With env_process the child steps the simulator while the parent updates, and then idles: on the
+PyBullet humanoid its step takes 0.43 ms of a 1.8 ms DDPG step. The targets
+y = r + gamma (1 - terminated) Q'(s', mu'(s')) read only the batch and the target networks, which the
+update writes last (the soft update). So the parent samples the owed update's batch before it acts and
+hands it to the child, which computes its targets while the parent acts, then steps; the parent's update
+runs the critic's and the actor's forward passes, which need no targets, before it collects them. Its
+update loses the two target passes: DDPG Table 1 in bf16 on the PyBullet humanoid, 1.78 -> 1.60 ms a
+step, the parent waiting ~8 us for the targets (docs/results.md).
+
+The target networks' flat parameters and buffers (batch-norm statistics) live in shared memory: files
+in /dev/shm mapped by both processes and unlinked as soon as the child has mapped them. The parent
+writes them (soft update, loading a checkpoint) only while no request is out. The child runs
+DDPG.td_target, the same code on the same numbers with the same thread count as the parent would: the
+run is the same bit for bit as with the targets computed here (tests/test_remote_targets.py).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+import uuid
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from arise.config import RunConfig
+from arise.errors import SimulatorError
+from arise.flat import flatten_parameters
+
+if TYPE_CHECKING:
+    from arise.algos.ddpg import DDPG
+    from arise.buffers import Batch
+    from arise.training_env import EnvProcess
+
+
+def _shared_dir() -> str:
+    """A RAM-backed folder where there is one (Linux), else the temporary folder (mapped files there work too)."""
+    return "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    """What the child needs to map the shared tensors: their files' common prefix, then the config and sizes to
+    build the same target networks (whose tensors come in the same order) and the batch's."""
+    prefix: str
+    config: RunConfig
+    obs_dim: int
+    act_dim: int
+
+
+class SharedFiles:
+    """Tensors in files `prefix`-0, -1, ... in the order asked: made (holding a copy of a tensor) or mapped."""
+
+    def __init__(self, prefix: str, create: bool) -> None:
+        self.prefix, self.create, self.count = prefix, create, 0
+
+    def place(self, tensor: torch.Tensor) -> torch.Tensor:
+        """A tensor in the next file with `tensor`'s shape and dtype: made holding its values, or mapped as it is."""
+        path = f"{self.prefix}-{self.count}"
+        self.count += 1
+        size = tensor.numel() * tensor.element_size()
+        if not self.create and os.path.getsize(path) != size:
+            raise SimulatorError(f"env_process: shared tensor {path} holds {os.path.getsize(path)} bytes, not "
+                                 f"the {size} of this process's {tuple(tensor.shape)} {tensor.dtype}")
+        shared = torch.from_file(path, shared=True, size=tensor.numel(), dtype=tensor.dtype).view(tensor.shape)
+        if self.create:
+            shared.copy_(tensor)
+        return shared
+
+    def unlink(self) -> None:
+        """Remove the files: the mappings stay, and no file outlives the run."""
+        for index in range(self.count):
+            with contextlib.suppress(FileNotFoundError):  # a file never made (its placement failed)
+                os.unlink(f"{self.prefix}-{index}")
+
+
+def _shared_tensors(agent: DDPG, batch_size: int, files: SharedFiles) -> list[torch.Tensor]:
+    """Move the agent's target networks into `files` (parameters, then buffers), then place the request's
+    tensors: next states, rewards, terminated flags, discounts, and the targets computed from them."""
+    for net in (agent.actor_target, agent.critic_target):
+        flatten_parameters(net, files.place)
+    return [files.place(torch.zeros(shape)) for shape in
+            ((batch_size, agent.obs_dim), (batch_size,), (batch_size,), (batch_size,), (batch_size,))]
+
+
+class RemoteTargets:
+    """The parent's side: `request` hands the child a batch, `take` collects its targets, which DDPG.update reads
+    in place of its own td_target."""
+
+    def __init__(self, agent: DDPG, env: EnvProcess, config: RunConfig) -> None:
+        self.env = env
+        files = SharedFiles(os.path.join(_shared_dir(), f"arise-targets-{os.getpid()}-{uuid.uuid4().hex}"), True)
+        try:
+            self.next_obs, self.rewards, self.terminated, self.discounts, self.targets = _shared_tensors(
+                agent, config.batch_size, files)
+            env.start_targets(TargetSpec(files.prefix, config, agent.obs_dim, agent.act_dim))
+        finally:
+            files.unlink()
+        self.pending = False
+
+    def request(self, batch: Batch) -> None:
+        """Have the child compute `batch`'s targets (while this process acts and steps); a batch of another size
+        is left to the update (pending stays False)."""
+        if len(batch.rewards) != len(self.rewards):
+            return
+        for shared, values in ((self.next_obs, batch.next_obs), (self.rewards, batch.rewards),
+                               (self.terminated, batch.terminated), (self.discounts, batch.discounts)):
+            if values is not None:
+                shared.numpy()[:] = values
+        self.env.request_targets()
+        self.pending = True
+
+    def take(self) -> torch.Tensor:
+        """The requested batch's targets (a copy: the next request overwrites the shared ones)."""
+        self.env.targets_wait()
+        self.pending = False
+        return self.targets.clone()
+
+
+class TargetWorker:
+    """The child's side: the same DDPG's target networks, mapped onto the parent's, and td_target."""
+
+    def __init__(self, spec: TargetSpec) -> None:
+        from arise.algos.ddpg import DDPG
+        from arise.runtime import configure
+
+        configure(spec.config.threads)  # the parent's thread count: the same products, the same bits
+        self.agent = DDPG(spec.config.model_copy(update={"device": "cpu"}), spec.obs_dim, spec.act_dim, seed=0)
+        files = SharedFiles(spec.prefix, create=False)
+        self.next_obs, self.rewards, self.terminated, self.discounts, self.targets = _shared_tensors(
+            self.agent, spec.config.batch_size, files)
+        self.n_step = spec.config.n_step
+
+    def compute(self) -> None:
+        for net in (self.agent.actor_target, self.agent.critic_target):
+            net.bf16_copy.invalidate()  # the parent wrote the float32 weights: this process saw no version change
+        discounts = self.discounts if self.n_step > 1 else None
+        self.targets.copy_(self.agent.td_target(self.rewards, self.next_obs, self.terminated, discounts))
+
+
+def remote_targets_for(agent: Any, env: Any, config: RunConfig) -> RemoteTargets | None:
+    """RemoteTargets where they apply: DDPG on the CPU with its env in a child process."""
+    from arise.algos.ddpg import DDPG
+    from arise.training_env import EnvProcess
+
+    if isinstance(agent, DDPG) and isinstance(env, EnvProcess) and agent.device.type == "cpu":
+        return RemoteTargets(agent, env, config)
+    return None
+

@@ -1,0 +1,53 @@
+"""DDPG's targets computed in the env's child process (remote_targets.py): the run is the same bit for bit as with
+them computed here, and no shared file outlives the child's mapping of it."""
+
+import glob
+import os
+
+import pytest
+
+import arise.train
+from arise import runtime
+from arise.config import validate
+from arise.remote_targets import RemoteTargets, _shared_dir
+from arise.train import Trainer, train
+
+from .test_resume import BASE
+
+
+def shared_files() -> list[str]:
+    return glob.glob(os.path.join(_shared_dir(), f"arise-targets-{os.getpid()}-*"))
+
+
+@pytest.mark.parametrize(("batch_norm", "n_step", "precision"),
+                         [(False, 1, "fp32"), (True, 3, "fp32"), (True, 1, "bf16")])
+def test_targets_from_the_child_leave_the_run_as_it_is_with_them_computed_here(
+        tmp_path, monkeypatch, batch_norm: bool, n_step: int, precision: str) -> None:
+    monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: True)  # bf16 computes on any CPU, slowly
+    values = {**BASE, "env_process": True, "epochs": 4, "actor_batch_norm": batch_norm,
+              "critic_batch_norm": batch_norm, "n_step": n_step, "precision": precision}
+    taken = []
+    take = RemoteTargets.take
+    monkeypatch.setattr(RemoteTargets, "take", lambda self: taken.append(self) or take(self))
+    child = train(validate(values), tmp_path, "child")
+    # every update's but each epoch's last (run after its steps, with no step to hide behind) came from the child
+    updates = values["epochs"] * values["steps"] - values["warm_up"] + 1  # from the warm_up-th step on
+    epochs_with_updates = values["epochs"] - values["warm_up"] // values["steps"]
+    assert len(taken) == updates - epochs_with_updates
+    monkeypatch.setattr(arise.train, "remote_targets_for", lambda agent, env, config: None)
+    here = train(validate(values), tmp_path, "here")
+    for metric in ("train/critic_loss", "train/actor_loss", "train/q_mean", "eval/mean_return"):
+        assert [row.get(metric) for row in child.history] == [row.get(metric) for row in here.history], metric
+
+
+def test_only_ddpg_with_its_env_in_a_child_computes_targets_there_and_its_files_are_gone_once_mapped(tmp_path) -> None:
+    built = []
+    for name, values in (("child", {"env_process": True}), ("here", {"env_process": False}),
+                         ("sac", {"env_process": True, "algorithm": "sac"})):
+        trainer = Trainer(validate({**BASE, **values}), tmp_path / name)
+        try:
+            built.append(trainer.remote_targets is not None)
+            assert shared_files() == []  # mapped by both processes, unlinked: nothing to leak if either is killed
+        finally:
+            trainer.env.close()
+    assert built == [True, False, False]

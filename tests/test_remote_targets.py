@@ -9,14 +9,15 @@ import pytest
 import arise.train
 from arise import runtime
 from arise.config import validate
-from arise.remote_targets import RemoteTargets, _shared_dir
+from arise.remote_targets import SHARED_DIRS, RemoteTargets, shared_bytes, shared_dir
 from arise.train import Trainer, train
 
 from .test_resume import BASE
 
 
 def shared_files() -> list[str]:
-    return glob.glob(os.path.join(_shared_dir(), f"arise-targets-{os.getpid()}-*"))
+    pattern = f"arise-targets-{os.getpid()}-*"
+    return [path for folder in SHARED_DIRS for path in glob.glob(os.path.join(folder, pattern))]
 
 
 @pytest.mark.parametrize(("batch_norm", "n_step", "precision"),
@@ -51,3 +52,27 @@ def test_only_ddpg_with_its_env_in_a_child_computes_targets_there_and_its_files_
         finally:
             trainer.env.close()
     assert built == [True, False, False]
+
+
+def test_without_room_for_the_shared_tensors_the_update_computes_its_targets_itself(tmp_path, monkeypatch) -> None:
+    import arise.remote_targets
+
+    trainer = Trainer(validate({**BASE, "env_process": True}), tmp_path / "room")
+    try:
+        remote, agent = trainer.remote_targets, trainer.agent
+        nets = (agent.actor_target, agent.critic_target)
+        placed = [remote.next_obs, remote.rewards, remote.terminated, remote.discounts, remote.targets,
+                  *(t for net in nets for t in (*net.parameters(), *net.buffers()))]
+        needed = sum(t.numel() * t.element_size() for t in placed)
+        assert shared_bytes(agent, BASE["batch_size"]) == needed  # what the room is checked for
+    finally:
+        trainer.env.close()
+    # one 4 kB block free in every folder (~4.6 kB needed): a container's 64 MB /dev/shm that a big network would fill
+    monkeypatch.setattr(os, "statvfs", lambda folder: os.statvfs_result((4096, 4096, 100, 1, 1, 0, 0, 0, 0, 255)))
+    assert shared_dir(needed) is None and shared_dir(1000) == SHARED_DIRS[0]
+    monkeypatch.setattr(arise.remote_targets, "shared_dir", lambda needed: None)
+    trainer = Trainer(validate({**BASE, "env_process": True}), tmp_path / "no-room")
+    try:
+        assert trainer.remote_targets is None and trainer.agent.remote_targets is None
+    finally:
+        trainer.env.close()

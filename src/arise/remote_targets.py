@@ -10,7 +10,8 @@ update loses the two target passes: DDPG Table 1 in bf16 on the PyBullet humanoi
 step, the parent waiting ~8 us for the targets (docs/results.md).
 
 The target networks' flat parameters and buffers (batch-norm statistics) live in shared memory: files
-in /dev/shm mapped by both processes and unlinked as soon as the child has mapped them. The parent
+in /dev/shm (the temporary folder where it lacks room; neither: targets computed here) mapped by both
+processes and unlinked as soon as the child has mapped them. The parent
 writes them (soft update, loading a checkpoint) only while no request is out. The child runs
 DDPG.td_target, the same code on the same numbers with the same thread count as the parent would: the
 run is the same bit for bit as with the targets computed here (tests/test_remote_targets.py).
@@ -37,9 +38,25 @@ if TYPE_CHECKING:
     from arise.training_env import EnvProcess
 
 
-def _shared_dir() -> str:
-    """A RAM-backed folder where there is one (Linux), else the temporary folder (mapped files there work too)."""
-    return "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+SHARED_DIRS = ("/dev/shm", tempfile.gettempdir())  # RAM-backed first; mapped files in the other work too
+
+
+def shared_dir(needed: int) -> str | None:
+    """The first of SHARED_DIRS with room for twice `needed` bytes, None where none has: a mapped file whose folder
+    fills up kills the process that writes it (SIGBUS), and a container's /dev/shm is often only 64 MB."""
+    for folder in SHARED_DIRS:
+        if os.path.isdir(folder):
+            stats = os.statvfs(folder)
+            if stats.f_bavail * stats.f_frsize >= 2 * needed:
+                return folder
+    return None
+
+
+def shared_bytes(agent: DDPG, batch_size: int) -> int:
+    """What _shared_tensors places: the target networks' parameters and buffers, and the request's five tensors."""
+    nets = sum(t.numel() * t.element_size() for net in (agent.actor_target, agent.critic_target)
+               for t in (*net.parameters(), *net.buffers()))
+    return nets + 4 * batch_size * (agent.obs_dim + 4)
 
 
 @dataclass(frozen=True)
@@ -91,9 +108,9 @@ class RemoteTargets:
     """The parent's side: `request` hands the child a batch, `take` collects its targets, which DDPG.update reads
     in place of its own td_target."""
 
-    def __init__(self, agent: DDPG, env: EnvProcess, config: RunConfig) -> None:
+    def __init__(self, agent: DDPG, env: EnvProcess, config: RunConfig, folder: str) -> None:
         self.env = env
-        files = SharedFiles(os.path.join(_shared_dir(), f"arise-targets-{os.getpid()}-{uuid.uuid4().hex}"), True)
+        files = SharedFiles(os.path.join(folder, f"arise-targets-{os.getpid()}-{uuid.uuid4().hex}"), True)
         try:
             self.next_obs, self.rewards, self.terminated, self.discounts, self.targets = _shared_tensors(
                 agent, config.batch_size, files)
@@ -143,11 +160,13 @@ class TargetWorker:
 
 
 def remote_targets_for(agent: Any, env: Any, config: RunConfig) -> RemoteTargets | None:
-    """RemoteTargets where they apply: DDPG on the CPU with its env in a child process."""
+    """RemoteTargets where they apply: DDPG on the CPU with its env in a child process, and room for the shared
+    tensors (else the update computes its targets itself, as without env_process)."""
     from arise.algos.ddpg import DDPG
     from arise.training_env import EnvProcess
 
-    if isinstance(agent, DDPG) and isinstance(env, EnvProcess) and agent.device.type == "cpu":
-        return RemoteTargets(agent, env, config)
-    return None
+    if not (isinstance(agent, DDPG) and isinstance(env, EnvProcess) and agent.device.type == "cpu"):
+        return None
+    folder = shared_dir(shared_bytes(agent, config.batch_size))
+    return None if folder is None else RemoteTargets(agent, env, config, folder)
 

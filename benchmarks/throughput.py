@@ -18,8 +18,8 @@ same with arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without
 (the SAC preset of the report's body, `humanoid`), sac-pybullet-symmetric (the same with half of each batch
 mirrored and the symmetry loss at 4, as the mirrored long runs train it: what the two levers cost a step); each
 with `-env-process` appended is the same with arise's `env_process: true` (the env steps in a child process
-on the other core while the update runs; SB3's loop has no such mode). SB3 runs once per preset: a case's
-arise-only overrides leave its run as it is, so twins share its figure.
+on the other core while the update runs, and with DDPG computes its targets first; SB3's loop has no such mode).
+SB3 runs once per preset: a case's arise-only overrides leave its run as it is, so twins share its figure.
 """
 
 from __future__ import annotations

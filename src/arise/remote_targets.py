@@ -169,4 +169,3 @@ def remote_targets_for(agent: Any, env: Any, config: RunConfig) -> RemoteTargets
         return None
     folder = shared_dir(shared_bytes(agent, config.batch_size))
     return None if folder is None else RemoteTargets(agent, env, config, folder)
-

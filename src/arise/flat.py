@@ -62,12 +62,12 @@ def flatten_parameters(module: nn.Module, place: Callable[[torch.Tensor], torch.
     params = module.flat_order() if hasattr(module, "flat_order") else list(module.parameters())
     with torch.no_grad():
         flat = torch.cat([p.detach().reshape(-1) for p in params])
-        if place is not None:
+        if place is not None:  # all placed before any is swapped in: a failed placement leaves the module whole
             flat = place(flat)
-            for owner in module.modules():
-                for name, buffer in owner._buffers.items():
-                    if buffer is not None:
-                        owner._buffers[name] = place(buffer)
+            placed = {(owner, name): place(buffer) for owner in module.modules()
+                      for name, buffer in owner._buffers.items() if buffer is not None}
+            for (owner, name), buffer in placed.items():
+                owner._buffers[name] = buffer
         offsets, offset = {}, 0
         for p in params:
             p.data = flat[offset:offset + p.numel()].view_as(p)

@@ -20,6 +20,7 @@ run is the same bit for bit as with the targets computed here (tests/test_remote
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import tempfile
 import uuid
@@ -29,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from arise.config import RunConfig
-from arise.errors import SimulatorError
+from arise.errors import AriseError, SimulatorError
 from arise.flat import flatten_parameters
 
 if TYPE_CHECKING:
@@ -67,6 +68,7 @@ class TargetSpec:
     config: RunConfig
     obs_dim: int
     act_dim: int
+    threads: int  # the parent's torch threads (config.threads 0 leaves them to torch, a script may have set them)
 
 
 class SharedFiles:
@@ -104,17 +106,33 @@ def _shared_tensors(agent: DDPG, batch_size: int, files: SharedFiles) -> list[to
             ((batch_size, agent.obs_dim), (batch_size,), (batch_size,), (batch_size,), (batch_size,))]
 
 
+FILE_PREFIX = "arise-targets"
+
+
+def remove_orphans(folder: str) -> None:
+    """Unlink shared files whose parent died before the child had mapped them (a SIGKILL in that second)."""
+    for path in glob.glob(os.path.join(folder, f"{FILE_PREFIX}-*-*")):
+        pid = os.path.basename(path).split("-")[2]
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(path)
+        except (ValueError, PermissionError):  # not a name of ours; a live process of another user
+            pass
+
+
 class RemoteTargets:
     """The parent's side: `request` hands the child a batch, `take` collects its targets, which DDPG.update reads
     in place of its own td_target."""
 
     def __init__(self, agent: DDPG, env: EnvProcess, config: RunConfig, folder: str) -> None:
         self.env = env
-        files = SharedFiles(os.path.join(folder, f"arise-targets-{os.getpid()}-{uuid.uuid4().hex}"), True)
+        files = SharedFiles(os.path.join(folder, f"{FILE_PREFIX}-{os.getpid()}-{uuid.uuid4().hex}"), True)
         try:
             self.next_obs, self.rewards, self.terminated, self.discounts, self.targets = _shared_tensors(
                 agent, config.batch_size, files)
-            env.start_targets(TargetSpec(files.prefix, config, agent.obs_dim, agent.act_dim))
+            env.start_targets(TargetSpec(files.prefix, config, agent.obs_dim, agent.act_dim, torch.get_num_threads()))
         finally:
             files.unlink()
         self.pending = False
@@ -145,7 +163,7 @@ class TargetWorker:
         from arise.algos.ddpg import DDPG
         from arise.runtime import configure
 
-        configure(spec.config.threads)  # the parent's thread count: the same products, the same bits
+        configure(spec.threads)  # the parent's thread count: the same products, the same bits
         self.agent = DDPG(spec.config.model_copy(update={"device": "cpu"}), spec.obs_dim, spec.act_dim, seed=0)
         files = SharedFiles(spec.prefix, create=False)
         self.next_obs, self.rewards, self.terminated, self.discounts, self.targets = _shared_tensors(
@@ -165,7 +183,16 @@ def remote_targets_for(agent: Any, env: Any, config: RunConfig) -> RemoteTargets
     from arise.algos.ddpg import DDPG
     from arise.training_env import EnvProcess
 
-    if not (isinstance(agent, DDPG) and isinstance(env, EnvProcess) and agent.device.type == "cpu"):
+    if not (config.train and isinstance(agent, DDPG) and isinstance(env, EnvProcess) and agent.device.type == "cpu"):
         return None
     folder = shared_dir(shared_bytes(agent, config.batch_size))
-    return None if folder is None else RemoteTargets(agent, env, config, folder)
+    if folder is None:
+        return None
+    remove_orphans(folder)
+    try:
+        return RemoteTargets(agent, env, config, folder)
+    except AriseError:  # the child died, or mapped other sizes than these (a bug): the run cannot go on as it is
+        raise
+    except Exception as error:  # a folder not writable, a child that cannot map it: as without env_process
+        print(f"warning: env_process computes DDPG's targets in this process ({type(error).__name__}: {error})")
+        return None

@@ -288,9 +288,11 @@ class EnvProcess:
     def targets_wait(self) -> None:
         """Until the requested targets are in shared memory."""
         data = self._receive_bytes()
-        if data != _TARGETS_DONE:
+        if data == _TARGETS_DONE:
+            return
+        if data[:1] == _PICKLED:
             self._payload(data)  # the child's error, raised here
-            raise SimulatorError(f"the process stepping {self.name} answered a target request out of turn")
+        raise SimulatorError(f"the process stepping {self.name} answered a target request out of turn")
 
     def step_wait(self) -> StepResult:
         """The step's result; its info stays in the child, whose probe reads it (what the parent's ReplayedProbe

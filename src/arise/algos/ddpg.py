@@ -125,8 +125,8 @@ class DDPG:
 
     def _steps_by_autograd(self, obs: torch.Tensor, actions: torch.Tensor, targets: Callable[[], torch.Tensor],
                            weights: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
-        target = targets()
         q = self.critic(obs, actions)
+        target = targets()
         critic_loss = weighted_mse(q, target, weights)  # eq. 5, the mean over the batch
         self.critic_optimizer.step(critic_loss)
         with no_weight_grads(self.critic):  # eq. 4: differentiated for the actor's weights only

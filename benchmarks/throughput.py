@@ -65,13 +65,15 @@ class InLoopClock:
 
     def __init__(self, trainer: Trainer, warm_up: int) -> None:
         self.trainer, self.warm_up = trainer, warm_up
-        self.seconds = {"update": 0.0, "act": 0.0, "env": 0.0}
+        self.seconds = {"update": 0.0, "act": 0.0, "env": 0.0, "targets": 0.0}
         agent, env, memory = trainer.agent, trainer.env, trainer.memory
         # as the bare costs count them: the update with its batch's sampling, the env step with its resets
         agent.update, memory.samples = self.timed("update", agent.update), self.timed("update", memory.samples)
         # with env_process the env's share is what the loop waits for it, not what it takes in its process
         for name in ("step_async", "step_wait", "reset"):
             setattr(env, name, self.timed("env", getattr(env, name)))
+        if trainer.remote_targets is not None:  # DDPG's targets from the child: the update's wait for them
+            env.targets_wait = self.timed("targets", env.targets_wait)
         agent.act = self.timed("act", agent.act)
 
     def timed(self, part: str, call: Callable[..., Any]) -> Callable[..., Any]:
@@ -90,7 +92,7 @@ class InLoopClock:
 
     def remove(self) -> None:
         for owner in (self.trainer.agent, self.trainer.env, self.trainer.memory):
-            for name in ("update", "act", "step_async", "step_wait", "reset", "samples"):
+            for name in ("update", "act", "step_async", "step_wait", "reset", "samples", "targets_wait"):
                 owner.__dict__.pop(name, None)
 
 
@@ -225,11 +227,13 @@ def main() -> None:
               f"{loop_ms:8.2f} {loop_ms / (update_ms + env_ms):17.2f}x {floor_ms:8.2f} {update_ms / floor_ms:11.1f}x "
               f"{1e3 / peer / (floor_ms + env_ms):9.1f}x")
     print("targets: ratio >= 2.5x; loop within 15% of update + env (<= 1.15x). One torch thread each.")
-    print(f"\ninside the loop (ms per step; bare costs in brackets)\n{'case':24} {'update':>14} {'env step':>14} "
+    print(f"\ninside the loop (ms per step; bare costs in brackets; the update's wait for DDPG's targets from the "
+          f"env_process child is part of it)\n{'case':24} {'update':>14} {'targets wait':>12} {'env step':>14} "
           f"{'act':>7} {'the rest':>8} {'loop':>7}")
     for case, loop_ms, part, update_ms, env_ms in loops:
         rest = loop_ms - part["update"] - part["env"] - part["act"]
-        print(f"{case:24} {part['update']:6.2f} ({update_ms:5.2f}) {part['env']:6.2f} ({env_ms:5.2f}) "
+        wait = f"{part['targets']:12.3f}" if part["targets"] else f"{'-':>12}"
+        print(f"{case:24} {part['update']:6.2f} ({update_ms:5.2f}) {wait} {part['env']:6.2f} ({env_ms:5.2f}) "
               f"{part['act']:7.2f} {rest:8.2f} {loop_ms:7.2f}")
 
 

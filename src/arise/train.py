@@ -514,7 +514,8 @@ class Trainer:
 
     def _step(self, epoch: int, tally: EpochTally) -> None:
         """One env step of training: act, store the transition, update (with env_process, the update owed for
-        the previous step runs while this one is stepped), and end the episode where it ends."""
+        the previous step runs while this one is stepped, its batch sampled before the act: the child computes
+        DDPG's targets meanwhile), and end the episode where it ends."""
         c = self.config
         batch = self._batch() if tally.owed else None
         if batch is not None and self.remote_targets is not None:  # the child computes its targets while we act

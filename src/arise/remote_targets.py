@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import glob
+import math
 import os
 import tempfile
 import uuid
@@ -53,11 +54,16 @@ def shared_dir(needed: int) -> str | None:
     return None
 
 
+def _request_shapes(batch_size: int, obs_dim: int) -> list[tuple[int, ...]]:
+    """The request's float32 tensors: next states, rewards, terminated flags, discounts, and the targets."""
+    return [(batch_size, obs_dim), (batch_size,), (batch_size,), (batch_size,), (batch_size,)]
+
+
 def shared_bytes(agent: DDPG, batch_size: int) -> int:
-    """What _shared_tensors places: the target networks' parameters and buffers, and the request's five tensors."""
+    """What _shared_tensors places: the target networks' parameters and buffers, and the request's tensors."""
     nets = sum(t.numel() * t.element_size() for net in (agent.actor_target, agent.critic_target)
                for t in (*net.parameters(), *net.buffers()))
-    return nets + 4 * batch_size * (agent.obs_dim + 4)
+    return nets + sum(4 * math.prod(shape) for shape in _request_shapes(batch_size, agent.obs_dim))
 
 
 @dataclass(frozen=True)
@@ -99,11 +105,10 @@ class SharedFiles:
 
 def _shared_tensors(agent: DDPG, batch_size: int, files: SharedFiles) -> list[torch.Tensor]:
     """Move the agent's target networks into `files` (parameters, then buffers), then place the request's
-    tensors: next states, rewards, terminated flags, discounts, and the targets computed from them."""
+    tensors."""
     for net in (agent.actor_target, agent.critic_target):
         flatten_parameters(net, files.place)
-    return [files.place(torch.zeros(shape)) for shape in
-            ((batch_size, agent.obs_dim), (batch_size,), (batch_size,), (batch_size,), (batch_size,))]
+    return [files.place(torch.zeros(shape)) for shape in _request_shapes(batch_size, agent.obs_dim)]
 
 
 FILE_PREFIX = "arise-targets"
@@ -112,7 +117,7 @@ FILE_PREFIX = "arise-targets"
 def remove_orphans(folder: str) -> None:
     """Unlink shared files whose parent died before the child had mapped them (a SIGKILL in that second)."""
     for path in glob.glob(os.path.join(folder, f"{FILE_PREFIX}-*-*")):
-        pid = os.path.basename(path).split("-")[2]
+        pid = os.path.basename(path).removeprefix(f"{FILE_PREFIX}-").split("-")[0]  # FILE_PREFIX-pid-uuid-index
         try:
             os.kill(int(pid), 0)
         except ProcessLookupError:

@@ -17,7 +17,7 @@ from arise.config import load as load_config
 from arise.envs.registry import make_env
 from arise.errors import AriseError
 from arise.training.evaluation import Evaluation, evaluate
-from arise.training.loop import TrainResult
+from arise.training.frame import TrainResult
 from arise.training.policy import export as export_policy
 from arise.training.policy import load_agent
 from arise.training.policy import shipped as shipped_policy

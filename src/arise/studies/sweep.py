@@ -36,7 +36,7 @@ from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError
 from arise.training import checkpoint, runlock
 
 if TYPE_CHECKING:
-    from arise.training.loop import EvaluationCallback
+    from arise.training.frame import EvaluationCallback
 
 STUDY_KEYS = {"name", "base", "set", "grid", "seeds", "description"}
 

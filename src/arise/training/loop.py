@@ -3,16 +3,15 @@
 Epochs are `steps` environment steps. One gradient update per step once `warm_up` steps have been taken and
 the memory holds a batch. With env_process the simulator steps in a child process while this one updates: the
 update owed for a step runs while the next step is simulated. What the loop writes and reads lives beside it:
-rundir.py (the directory and its logs), state.py (the checkpoint's schema), evaluator.py (evaluations and
-best.pt), resume.py (restoring from a checkpoint), guards.py (what stops a diverging run), build.py (the
-pieces, checked before any file is written); run.py holds the entry points, train() and resume().
+frame.py (what it shares with the on-policy loop: run(), the counters, an epoch's evaluation), rundir.py (the
+directory and its logs), state.py (the checkpoint's schema), evaluator.py (evaluations and best.pt), resume.py
+(restoring from a checkpoint), guards.py (what stops a diverging run), build.py (the pieces, checked before any
+file is written); run.py holds the entry points, train() and resume().
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,32 +27,12 @@ from arise.envs.registry import NonFiniteGuard, resolve, space_dims
 from arise.errors import DivergedError, SimulatorError
 from arise.fast.env_process import training_env
 from arise.replay import Batch, PrioritizedReplayBuffer
-from arise.runtime import configure
 from arise.training import checkpoint, state
-from arise.training.build import check_device, load_agent_weights, new_memory, reward_weight_changes, seed_everything
-from arise.training.evaluation import Evaluation
-from arise.training.evaluator import Evaluator, mean_by_key
+from arise.training.build import load_agent_weights, new_memory, reward_weight_changes
+from arise.training.evaluator import mean_by_key
+from arise.training.frame import EvaluationCallback, RunFrame
 from arise.training.guards import DIVERGED_FIX, CriticLossWatch, diverged
 from arise.training.resume import restore
-from arise.training.rundir import RunLogs, write_final_outputs
-
-# Called after every evaluation with (env step, result): sweeps report to Ray Tune, `arise tune` to Optuna
-# (which may stop the run by raising).
-EvaluationCallback = Callable[[int, Evaluation], None]
-AVERAGE_WINDOW = 100  # episodes in the running average reward
-
-
-@dataclass
-class TrainResult:
-    run_dir: Path
-    history: list[dict[str, Any]] = field(default_factory=list)  # one row per epoch
-    evaluations: list[tuple[int, Evaluation]] = field(default_factory=list)  # (env step, result)
-
-    @property
-    def best_mean_return(self) -> float:
-        """The best mean return of this call's evaluations (a resume's own only; best.pt's score, over the
-        whole run and its held-out episodes, is the checkpoint's best_eval)."""
-        return max((e.mean for _, e in self.evaluations), default=float("-inf"))
 
 
 @dataclass
@@ -67,20 +46,13 @@ class EpochTally:
     owed: bool = False  # with env_process, the update due for the last step, run while the next one is stepped
 
 
-class Trainer:
-    """One run's pieces; `run()` executes it. Built fully (and so validated) before any file is written."""
+class Trainer(RunFrame):
+    """One run's pieces; `run()` (frame.py) executes it. Built fully (and so validated) before any file is written."""
 
     def __init__(self, config: RunConfig, run_dir: Path, on_evaluation: EvaluationCallback | None = None,
                  resuming: bool = False, threads: int | None = None) -> None:
-        """`threads`: the torch threads the run was begun with, which its resume keeps (threads: 0 chooses by the
-        machine's load, and another count would change the arithmetic)."""
-        self.config, self.run_dir, self.on_evaluation = config, run_dir, on_evaluation
-        self.device = check_device(config)
-        if threads and not config.threads:
-            self.threads = configure(threads)._replace(reason="as the run began with them; set threads=N to choose")
-        else:
-            self.threads = configure(config.threads, reserved=1 if config.env_process else 0)
-        seed_everything(config.seed)
+        """`threads`: the torch threads the run was begun with, which its resume keeps."""
+        self._choose(config, run_dir, on_evaluation, threads, reserved=1 if config.env_process else 0)
         # the symmetry loss mirrors normalised states too: their statistics must be symmetric as well
         uses_mirror = config.mirror_augmentation or config.trains_symmetry_loss
         self.mirror = mirror_for(resolve(config.env), "mirror_augmentation false and symmetry_loss 0") \
@@ -107,37 +79,15 @@ class Trainer:
             self.observe = self.agent.observe if self.mirror is None else self._observe_with_mirror
         self.memory = new_memory(config, self.obs_dim, self.act_dim, len(component_names(self.env.probe)))
         self.env.action_space.seed(config.seed + 3)
-        self.result = TrainResult(self.run_dir)
-        self.step = self.episodes = 0
-        self.evaluator = Evaluator(config, self.run_dir)
-        self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
+        self._start_counters()
         self.critic_watch = CriticLossWatch(config.critic_loss_limit)
         self.tracker = EpisodeTracker(self.env.probe)
+        self.probe = self.tracker.probe
         self.reward_changes = reward_weight_changes(config, self.tracker.probe)
-        self.guard = NonFiniteGuard()
-        self.nonfinite_logged = 0  # of guard.count, in rows already logged (a first reset's count goes in epoch 0's)
-        self.started, self.elapsed_before = time.perf_counter(), 0.0
-        self.saved_step: int | None = None  # the step of the latest.pt on disk, None before the first
+        self.guard = NonFiniteGuard()  # nonfinite_logged: of its count, in rows already logged
 
-    def run(self, resume: dict[str, Any] | None = None) -> TrainResult:
-        """Train (or only evaluate, with train: false); `resume` is a checkpoint of this run. `train()`
-        and `resume()` (run.py) call it holding the run directory's lock (runlock.py)."""
-        try:
-            start_epoch = restore(self, resume) if resume else 0
-            self.logs = RunLogs(self.run_dir, self.config, self.tracker.probe, self.step if resume else None)
-        except BaseException:  # the checkpoint or a log refused: the logs stay as they were, the env goes
-            self.env.close()
-            raise
-        try:
-            if self.config.train:
-                self._train(start_epoch, resumed=resume is not None)
-            else:
-                self._log({"epoch": 0, "step": self.step, **self._evaluate()})
-        finally:
-            self.logs.close()
-            self.env.close()
-        write_final_outputs(self.config, self.run_dir, self.agent, self.step, curves=bool(self.result.history))
-        return self.result
+    def _begin(self, resume: dict[str, Any] | None) -> int:
+        return restore(self, resume) if resume else 0
 
     # --- the loop --------------------------------------------------------------------------------
     def _train(self, start_epoch: int, resumed: bool) -> None:
@@ -149,9 +99,7 @@ class Trainer:
             self._begin_episode(start_epoch, seed=seed, observe=not (done[0] if done else True))
         else:
             self._begin_episode(start_epoch, seed=c.seed)
-        tqdm.write(str(self.threads))
-        progress = tqdm(total=c.total_steps, initial=self.step, unit="step", disable=None, dynamic_ncols=True,
-                        desc=f"{self.threads.threads} thread{'s' if self.threads.threads > 1 else ''}")
+        progress = self._progress_bar()
         for epoch in range(start_epoch, c.epochs):
             self.agent.begin_epoch(epoch)
             if isinstance(self.memory, PrioritizedReplayBuffer):  # beta anneals linearly to 1 (Schaul et al.)
@@ -290,15 +238,6 @@ class Trainer:
         return record
 
     # --- evaluate, log, checkpoint ---------------------------------------------------------------
-    def _evaluate(self, epoch: int = 0) -> dict[str, float]:
-        """This epoch's evaluation columns; empty where the simulator spoiled an episode (training goes on)."""
-        evaluation, row = self.evaluator.run(self.agent, self.step, lambda: state.payload(self, epoch + 1),
-                                             lambda name, built: self.save_checkpoint(name, epoch + 1, built))
-        if evaluation is not None:
-            self.result.evaluations.append((self.step, evaluation))
-            self.logs.histograms(self.agent, self.step)
-        return row
-
     def _epoch_row(self, epoch: int, steps: int, elapsed: float, tally: EpochTally) -> dict[str, Any]:
         """The epoch's metrics.csv row, before its evaluation's columns."""
         return {
@@ -315,9 +254,8 @@ class Trainer:
             **self.agent.schedule(),
         }
 
-    def _log(self, row: dict[str, Any]) -> None:
-        self.result.history.append(row)
-        self.logs.epoch(row)
+    def payload(self, epoch: int) -> dict[str, Any]:
+        return state.payload(self, epoch)
 
     def save_checkpoint(self, name: str, epoch: int, built: dict[str, Any] | None = None) -> None:
         state.save(self, name, epoch, built)

@@ -21,39 +21,31 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from arise.algos import OnPolicyAlgorithm, make_algorithm
 from arise.algos.onpolicy import Rollout, gae
 from arise.config import RunConfig, is_whole_number
-from arise.errors import CheckpointError, CheckpointWriteError, DivergedError, SimulatorError
-from arise.runtime import configure
+from arise.errors import CheckpointError, CheckpointWriteError, SimulatorError
 from arise.training import checkpoint
-from arise.training.build import check_device, load_agent_weights, seed_everything
-from arise.training.evaluator import Evaluator, mean_by_key
-from arise.training.guards import diverged
-from arise.training.loop import AVERAGE_WINDOW, EvaluationCallback, TrainResult
+from arise.training.build import load_agent_weights
+from arise.training.evaluator import mean_by_key
+from arise.training.frame import EvaluationCallback, RunFrame
 from arise.training.resume import DAMAGED_CHECKPOINT_FIX
 from arise.training.reward_scale import ReturnScaler
-from arise.training.rundir import RunLogs, write_final_outputs
 from arise.training.vector_envs import body_probe, vector_env
 
 EPISODE_KEYS = ("episode_reward", "episode_length", "fell")  # beside the body's metrics in an episode's record
 
 
-class OnPolicyTrainer:
-    """One on-policy run's pieces; `run()` executes it. Built fully (and so validated) before any file is written."""
+class OnPolicyTrainer(RunFrame):
+    """One on-policy run's pieces; `run()` (frame.py) executes it. Built fully (and so validated) before any file is
+    written."""
 
     def __init__(self, config: RunConfig, run_dir: Path, on_evaluation: EvaluationCallback | None = None,
                  resuming: bool = False, threads: int | None = None) -> None:
         """`threads`: the torch threads the run began with, which its resume keeps (as the off-policy loop's)."""
-        self.config, self.run_dir, self.on_evaluation = config, run_dir, on_evaluation
-        self.device = check_device(config)
-        if threads and not config.threads:
-            self.threads = configure(threads)._replace(reason="as the run began with them; set threads=N to choose")
-        else:  # async envs step in processes of their own
-            self.threads = configure(config.threads, reserved=1 if config.vector_env == "async" else 0)
-        seed_everything(config.seed)
+        # async envs step in processes of their own
+        self._choose(config, run_dir, on_evaluation, threads, reserved=1 if config.vector_env == "async" else 0)
         self.probe = body_probe(config.env)  # checks the env's name before any child process starts
         self.env = vector_env(config)
         try:
@@ -70,32 +62,12 @@ class OnPolicyTrainer:
         if config.load_weights and not resuming:  # a resume's own checkpoint replaces them
             load_agent_weights(self.agent, str(config.weights_path), self.obs_dim, self.act_dim)
         self.scaler = ReturnScaler(config.n_envs, config.gamma) if config.normalize_reward else None
-        self.result = TrainResult(self.run_dir)
-        self.step = self.episodes = self.nonfinite = self.nonfinite_logged = 0
-        self.evaluator = Evaluator(config, self.run_dir)
-        self.recent_returns: deque[float] = deque(maxlen=AVERAGE_WINDOW)
-        self.started, self.elapsed_before = time.perf_counter(), 0.0
-        self.saved_step: int | None = None  # the step of the latest.pt on disk
+        self._start_counters()
+        self.nonfinite = 0  # the simulator's non-finite values, counted by the envs' episodes
         self.obs = np.zeros((config.n_envs, self.obs_dim))
 
-    def run(self, resume: dict[str, Any] | None = None) -> TrainResult:
-        """Train (or only evaluate, with train: false); `resume` is a checkpoint of this run."""
-        try:
-            start_epoch = self._restore(resume) if resume else self._start()
-            self.logs = RunLogs(self.run_dir, self.config, self.probe, self.step if resume else None)
-        except BaseException:
-            self.env.close()
-            raise
-        try:
-            if self.config.train:
-                self._train(start_epoch)
-            else:
-                self._log({"epoch": 0, "step": self.step, **self._evaluate()})
-        finally:
-            self.logs.close()
-            self.env.close()
-        write_final_outputs(self.config, self.run_dir, self.agent, self.step, curves=bool(self.result.history))
-        return self.result
+    def _begin(self, resume: dict[str, Any] | None) -> int:
+        return self._restore(resume) if resume else self._start()
 
     def _start(self) -> int:
         self.obs, _ = self.env.reset(seed=self.config.seed)  # env i from seed + i
@@ -103,11 +75,10 @@ class OnPolicyTrainer:
         return 0
 
     # --- the loop --------------------------------------------------------------------------------
-    def _train(self, start_epoch: int) -> None:
+    def _train(self, start_epoch: int, resumed: bool) -> None:
+        """`resumed`: nothing to do for it here, _restore replayed the envs' episodes in progress."""
         c = self.config
-        tqdm.write(str(self.threads))
-        progress = tqdm(total=c.total_steps, initial=self.step, unit="step", disable=None, dynamic_ncols=True,
-                        desc=f"{self.threads.threads} thread{'s' if self.threads.threads > 1 else ''}")
+        progress = self._progress_bar()
         for epoch in range(start_epoch, c.epochs):
             epoch_start = time.perf_counter()
             rollout, finished, reward = self._collect()
@@ -180,15 +151,6 @@ class OnPolicyTrainer:
         return finished
 
     # --- evaluate, log, checkpoint ---------------------------------------------------------------
-    def _evaluate(self, epoch: int = 0) -> dict[str, float]:
-        """This epoch's evaluation columns; empty where the simulator spoiled an episode (training goes on)."""
-        evaluation, row = self.evaluator.run(self.agent, self.step, lambda: self.payload(epoch + 1),
-                                             lambda name, built: self.save_checkpoint(name, epoch + 1, built))
-        if evaluation is not None:
-            self.result.evaluations.append((self.step, evaluation))
-            self.logs.histograms(self.agent, self.step)
-        return row
-
     def _epoch_row(self, epoch: int, elapsed: float, finished: list[dict[str, float]], reward: float,
                    losses: dict[str, float]) -> dict[str, Any]:
         c = self.config
@@ -204,42 +166,22 @@ class OnPolicyTrainer:
             **self.agent.schedule(),
         }
 
-    def _log(self, row: dict[str, Any]) -> None:
-        self.result.history.append(row)
-        self.logs.epoch(row)
-
     def payload(self, epoch: int) -> dict[str, Any]:
-        """What a checkpoint holds (checkpoint.TRAINING_KEYS, as the off-policy loop's, and the envs' replays)."""
-        agent_state = self.agent.state_dict()
-        if broken := checkpoint.nonfinite_entries(agent_state):
-            raise self._diverged(broken)
-        return {
-            "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
-            "agent": agent_state, "epoch": epoch, "step": self.step, "episodes": self.episodes,
-            "progress": {"best_eval": self.evaluator.best.score, "best_scored_on": list(self.evaluator.best.scored_on),
-                         "recent_returns": list(self.recent_returns),
-                         "elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
-                         "nonfinite": self.nonfinite, "nonfinite_logged": self.nonfinite_logged,
-                         "threads": self.threads.threads},
-            "rng": {"torch": torch.get_rng_state(), "envs": list(self.env.call("replay_record")),
-                    "obs": torch.from_numpy(np.array(self.obs))},
-            "reward_scaler": self.scaler.state_dict() if self.scaler else None,
-        }
+        """What a checkpoint holds (state.py's schema, as the off-policy loop's, with the envs' replays)."""
+        contents = self.common_payload(epoch, nonfinite=self.nonfinite)
+        contents["rng"] = {"torch": torch.get_rng_state(), "envs": list(self.env.call("replay_record")),
+                           "obs": torch.from_numpy(np.array(self.obs))}
+        contents["reward_scaler"] = self.scaler.state_dict() if self.scaler else None
+        return contents
 
     def save_checkpoint(self, name: str, epoch: int, built: dict[str, Any] | None = None) -> None:
         """checkpoints/<name>, atomically; a diverged agent is never saved."""
         try:
             checkpoint.save(built or self.payload(epoch), self.run_dir / checkpoint.CHECKPOINT_DIR / name)
         except CheckpointWriteError as error:
-            kept = (f"the last checkpoint, at step {self.saved_step}, is intact, and so are the logs; free some "
-                    f"space and go on with: arise train --resume {self.run_dir}" if self.saved_step is not None
-                    else f"no checkpoint was written yet; the logs are kept in {self.run_dir}")
-            raise CheckpointError(f"{error}; {kept}") from None
+            raise CheckpointError(f"{error}; {self.what_is_kept()}") from None
         if name == checkpoint.LATEST:
             self.saved_step = self.step
-
-    def _diverged(self, broken: list[str]) -> DivergedError:
-        return diverged(self.run_dir, self.step, f"non-finite values in {', '.join(broken[:3])}")
 
     def _too_many_nonfinite(self) -> SimulatorError:
         return SimulatorError(

@@ -8,8 +8,9 @@ from pathlib import Path
 from arise.config import ON_POLICY, READ_ONLY_BY, RunConfig, ignored_keys, is_whole_number, validate
 from arise.errors import ConfigError
 from arise.training import runlock
+from arise.training.frame import EvaluationCallback, TrainResult
 from arise.training.logs import run_config_path
-from arise.training.loop import EvaluationCallback, Trainer, TrainResult
+from arise.training.loop import Trainer
 from arise.training.resume import resumable
 from arise.training.rollouts import OnPolicyTrainer
 from arise.training.rundir import new_run_dir, refuse_if_used

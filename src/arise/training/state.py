@@ -13,7 +13,6 @@ counters, progress and random generators are written there and read back.
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
 from pathlib import Path
 from typing import Any, Protocol
@@ -24,7 +23,7 @@ from arise.algos import Algorithm
 from arise.config import RunConfig, is_whole_number
 from arise.envs.bodies import EpisodeTracker
 from arise.envs.registry import NonFiniteGuard
-from arise.errors import CheckpointError, CheckpointWriteError, DivergedError
+from arise.errors import CheckpointError, CheckpointWriteError
 from arise.replay import ReplayBuffer
 from arise.runtime import ThreadChoice
 from arise.training import checkpoint
@@ -58,28 +57,21 @@ class Trainer(Protocol):
     episode_start: tuple[Any, ...]
     saved_step: int | None
 
-    def diverged(self, what: str) -> DivergedError: ...
+    def common_payload(self, epoch: int, nonfinite: int) -> dict[str, Any]: ...
+
+    def what_is_kept(self) -> str: ...
 
 
 def payload(trainer: Trainer, epoch: int) -> dict[str, Any]:
     """What a checkpoint holds, the replay memory aside; a diverged agent stops the run here."""
     t = trainer
-    agent_state = t.agent.state_dict()
-    if broken := checkpoint.nonfinite_entries(agent_state):
-        raise t.diverged(f"non-finite values in {', '.join(broken[:3])}")
-    return {
-        "config": t.config.model_dump(), "obs_dim": t.obs_dim, "act_dim": t.act_dim,
-        "agent": agent_state, "epoch": epoch, "step": t.step, "episodes": t.episodes,
-        "progress": {"best_eval": t.evaluator.best.score, "best_scored_on": list(t.evaluator.best.scored_on),
-                     "recent_returns": list(t.recent_returns),
-                     "elapsed_s": t.elapsed_before + time.perf_counter() - t.started,
-                     "nonfinite": t.guard.count, "nonfinite_logged": t.nonfinite_logged,
-                     "critic_losses": list(t.critic_watch.losses), "threads": t.threads.threads},
-        "rng": {"torch": torch.get_rng_state(), "action_space": t.env.action_space.np_random.bit_generator.state,
-                "episode_start": t.episode_start,
-                # SAC's sampling and TD3's target noise draw from the GPU's generator on a GPU
-                **({"cuda": torch.cuda.get_rng_state()} if t.device.startswith("cuda") else {})},
-    }
+    contents = t.common_payload(epoch, nonfinite=t.guard.count)
+    contents["progress"]["critic_losses"] = list(t.critic_watch.losses)
+    contents["rng"] = {"torch": torch.get_rng_state(), "action_space": t.env.action_space.np_random.bit_generator.state,
+                       "episode_start": t.episode_start,
+                       # SAC's sampling and TD3's target noise draw from the GPU's generator on a GPU
+                       **({"cuda": torch.cuda.get_rng_state()} if t.device.startswith("cuda") else {})}
+    return contents
 
 
 def save(trainer: Trainer, name: str, epoch: int, built: dict[str, Any] | None = None) -> None:
@@ -98,19 +90,9 @@ def save(trainer: Trainer, name: str, epoch: int, built: dict[str, Any] | None =
             memory.unlink(missing_ok=True)
         checkpoint.save(contents, directory / name)
     except CheckpointWriteError as error:
-        raise CheckpointError(f"{error}; {_what_is_kept(trainer)}") from None
+        raise CheckpointError(f"{error}; {trainer.what_is_kept()}") from None
     if name == checkpoint.LATEST:
         trainer.saved_step = trainer.step
-
-
-def _what_is_kept(trainer: Trainer) -> str:
-    """What survives a checkpoint that could not be written, and how to go on."""
-    where = trainer.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST
-    if trainer.saved_step is None:
-        return (f"no checkpoint of this run was written yet; its logs are kept in {trainer.run_dir}; free some space "
-                "(or make the folder writable) and start the run again")
-    return (f"the last checkpoint, {where} at step {trainer.saved_step}, is intact, and so are the logs; free some "
-            f"space (or make the folder writable) and go on with: arise train --resume {trainer.run_dir}")
 
 
 def restore_counters(trainer: Trainer, saved: dict[str, Any]) -> dict[str, Any]:

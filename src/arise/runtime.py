@@ -43,9 +43,9 @@ _BF16_UNIT_FLAGS = frozenset({"avx512_bf16", "amx_bf16"})
 def has_bf16_units(cpu_flags: set[str]) -> bool:
     """Whether a CPU with these /proc/cpuinfo flags multiplies bfloat16 matrices in hardware.
 
-    oneDNN also accepts bf16 on plain AVX-512 (Skylake), emulating it: 3.1-4.1x slower than float32 on
-    this project's Skylake VM. AVX2-only CPUs fall back to a reference kernel: a [256, 256] x [256, 256]
-    bf16 product took 27.7 ms against float32's 0.42 ms on its AMD EPYC VM (docs/results.md)."""
+    oneDNN also accepts bf16 on plain AVX-512 (Skylake), emulating it: 3.1-4.1x slower than float32 on a
+    2-core Skylake Xeon. AVX2-only CPUs fall back to a reference kernel: a [256, 256] x [256, 256] bf16
+    product took 27.7 ms against float32's 0.42 ms on a 2-core AVX2 AMD EPYC (docs/results.md)."""
     return bool(cpu_flags & _BF16_UNIT_FLAGS)
 
 

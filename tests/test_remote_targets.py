@@ -24,7 +24,7 @@ def shared_files() -> list[str]:
 
 @pytest.mark.parametrize(("batch_norm", "n_step", "precision", "extra", "resumed"),
                          [(False, 1, "fp32", {}, False), (True, 3, "fp32", {"prioritized_replay": True}, False),
-                          (True, 1, "bf16", {}, True)])
+                          pytest.param(True, 1, "bf16", {}, True, marks=pytest.mark.slow)])  # a resume too: slow tier
 def test_targets_from_the_child_leave_the_run_as_it_is_with_them_computed_here(
         tmp_path, monkeypatch, batch_norm: bool, n_step: int, precision: str, extra: dict, resumed: bool) -> None:
     monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: True)  # bf16 computes on any CPU, slowly

@@ -79,6 +79,7 @@ def test_a_run_stepping_its_env_in_a_child_resumes_bit_for_bit(tmp_path) -> None
     assert here.history[-1]["train/critic_loss"] != whole.history[-1]["train/critic_loss"]
 
 
+@pytest.mark.slow
 def test_a_child_that_dies_stops_the_run_with_its_checkpoint_kept(tmp_path) -> None:
     config = validate({**BASE, "env_process": True, "epochs": 6, "eval_interval": 2, "checkpoint_interval": 2})
     trainer = Trainer(config, tmp_path / "died")

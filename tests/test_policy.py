@@ -137,7 +137,7 @@ def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> No
 def test_shipped_pybullet_humanoid_policy_walks_forward() -> None:
     """The report's body: random actions fall after ~20 steps and travel 0.02 m; the shipped policy
     (past its threshold, >= 2,500 with no falls) walks the 1000 steps ~23 m forward on its evaluation seeds
-    (2,746 ± 29, 23.4 m on these three, on an AMD EPYC VM). It fell in none of 70 other episodes, but float
+    (2,746 ± 29, 23.4 m on these three, on a 2-core AMD EPYC). It fell in none of 70 other episodes, but float
     rounding differs between CPUs, so the bounds leave room for one fall in the three."""
     result = three_evaluation_episodes(shipped("humanoid"))
     assert result.mean_length >= 650 and result.mean >= 1600 and result.mean_metric("distance") >= 15.0

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from tqdm import tqdm
 from arise.algos import Algorithm
 from arise.config import RunConfig
 from arise.envs.bodies import BodyProbe
+from arise.errors import CheckpointError, CheckpointWriteError
 from arise.runtime import ThreadChoice, configure
 from arise.training import checkpoint
 from arise.training.build import check_device, seed_everything
@@ -143,7 +145,18 @@ class RunFrame:
                          "threads": self.threads.threads},
         }
 
-    def what_is_kept(self) -> str:
+    @contextmanager
+    def writing_checkpoint(self, name: str) -> Iterator[None]:
+        """Around a checkpoint's writes: a write that fails stops the run in one line that says what is kept; a
+        latest.pt written becomes the one on disk (saved_step)."""
+        try:
+            yield
+        except CheckpointWriteError as error:
+            raise CheckpointError(f"{error}; {self._what_is_kept()}") from None
+        if name == checkpoint.LATEST:
+            self.saved_step = self.step
+
+    def _what_is_kept(self) -> str:
         """What survives a checkpoint that could not be written, and how to go on."""
         where = self.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST
         if self.saved_step is None:

@@ -83,7 +83,7 @@ class Trainer(RunFrame):
         self.critic_watch = CriticLossWatch(config.critic_loss_limit)
         self.tracker = EpisodeTracker(self.env.probe)
         self.probe = self.tracker.probe
-        self.reward_changes = reward_weight_changes(config, self.tracker.probe)
+        self.reward_changes = reward_weight_changes(config, self.probe)
         self.guard = NonFiniteGuard()  # nonfinite_logged: of its count, in rows already logged
 
     def _begin(self, resume: dict[str, Any] | None) -> int:

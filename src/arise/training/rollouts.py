@@ -25,7 +25,7 @@ import torch
 from arise.algos import OnPolicyAlgorithm, make_algorithm
 from arise.algos.onpolicy import Rollout, gae
 from arise.config import RunConfig, is_whole_number
-from arise.errors import CheckpointError, CheckpointWriteError, SimulatorError
+from arise.errors import CheckpointError, SimulatorError
 from arise.training import checkpoint
 from arise.training.build import load_agent_weights
 from arise.training.evaluator import mean_by_key
@@ -176,12 +176,8 @@ class OnPolicyTrainer(RunFrame):
 
     def save_checkpoint(self, name: str, epoch: int, built: dict[str, Any] | None = None) -> None:
         """checkpoints/<name>, atomically; a diverged agent is never saved."""
-        try:
+        with self.writing_checkpoint(name):
             checkpoint.save(built or self.payload(epoch), self.run_dir / checkpoint.CHECKPOINT_DIR / name)
-        except CheckpointWriteError as error:
-            raise CheckpointError(f"{error}; {self.what_is_kept()}") from None
-        if name == checkpoint.LATEST:
-            self.saved_step = self.step
 
     def _too_many_nonfinite(self) -> SimulatorError:
         return SimulatorError(

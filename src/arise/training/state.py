@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -23,7 +24,7 @@ from arise.algos import Algorithm
 from arise.config import RunConfig, is_whole_number
 from arise.envs.bodies import EpisodeTracker
 from arise.envs.registry import NonFiniteGuard
-from arise.errors import CheckpointError, CheckpointWriteError
+from arise.errors import CheckpointError
 from arise.replay import ReplayBuffer
 from arise.runtime import ThreadChoice
 from arise.training import checkpoint
@@ -59,7 +60,7 @@ class Trainer(Protocol):
 
     def common_payload(self, epoch: int, nonfinite: int) -> dict[str, Any]: ...
 
-    def what_is_kept(self) -> str: ...
+    def writing_checkpoint(self, name: str) -> AbstractContextManager[None]: ...
 
 
 def payload(trainer: Trainer, epoch: int) -> dict[str, Any]:
@@ -80,7 +81,7 @@ def save(trainer: Trainer, name: str, epoch: int, built: dict[str, Any] | None =
     contents = dict(built or payload(trainer, epoch))  # a copy: the memory stamp below is this file's own
     directory = trainer.run_dir / checkpoint.CHECKPOINT_DIR
     memory = directory / checkpoint.MEMORY
-    try:
+    with trainer.writing_checkpoint(name):
         if name == checkpoint.LATEST and trainer.config.save_buffer:
             # its own file, written first and stamped: a kill between the two writes leaves a latest.pt
             # whose stamp does not match, and restore refills instead of pairing the wrong memory
@@ -89,10 +90,6 @@ def save(trainer: Trainer, name: str, epoch: int, built: dict[str, Any] | None =
         elif name == checkpoint.LATEST:  # save_buffer turned off on resume: an old memory.pt is never used again
             memory.unlink(missing_ok=True)
         checkpoint.save(contents, directory / name)
-    except CheckpointWriteError as error:
-        raise CheckpointError(f"{error}; {trainer.what_is_kept()}") from None
-    if name == checkpoint.LATEST:
-        trainer.saved_step = trainer.step
 
 
 def restore_counters(trainer: Trainer, saved: dict[str, Any]) -> dict[str, Any]:

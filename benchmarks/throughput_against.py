@@ -81,5 +81,6 @@ def main() -> None:
               f"{median['new', 'arise'] / median['old', 'arise'] - 1:+7.1%}   "
               f"{median['old', 'overhead']:20.2f}x {median['new', 'overhead']:4.2f}x")
 
+
 if __name__ == "__main__":
     main()

@@ -166,7 +166,7 @@ def test_acting_clips_the_mean_to_the_unit_box_and_exploration_samples() -> None
 def random_rollout(agent: object, size: int, seed: int) -> Rollout:
     generator = torch.Generator().manual_seed(seed)
     sample = agent.explore(torch.randn(size, agent.obs_dim, generator=generator).numpy())
-    return Rollout(sample.obs, sample.actions, sample.log_probs, sample.values,
+    return Rollout(*map(torch.from_numpy, sample),
                    torch.randn(size, generator=generator), torch.randn(size, generator=generator))
 
 

@@ -10,8 +10,6 @@ import numpy as np
 from arise.replay import Batch
 
 if TYPE_CHECKING:
-    import torch
-
     from arise.algos.onpolicy import Rollout, Sample
     from arise.fast.env_process import EnvProcess
 
@@ -73,7 +71,7 @@ class OnPolicyAlgorithm(Protocol):
     def explore(self, obs: np.ndarray) -> Sample:
         """Sampled actions, their log-probabilities and the states' values for one observation per env."""
 
-    def values(self, obs: np.ndarray) -> torch.Tensor:
+    def values(self, obs: np.ndarray) -> np.ndarray:
         """V of raw observations (where a time limit cut an episode, and after a rollout's last step)."""
 
     def update(self, rollout: Rollout) -> dict[str, float]:

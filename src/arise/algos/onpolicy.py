@@ -29,6 +29,7 @@ from arise.algos.nets import fan_in_init
 from arise.algos.running_stats import RunningMeanStd
 from arise.config import RunConfig
 from arise.fast.flat import FlatAdam, canonical_positions, flatten_parameters
+from arise.fast.numpy_acting import NumpyMLP
 
 ADAM_EPS = 1e-5  # SB3's on-policy Adam epsilon (ActorCriticPolicy), which RL Zoo's tuned values assume
 LOG_2PI = math.log(2 * math.pi)
@@ -47,12 +48,12 @@ class Rollout(NamedTuple):
 
 
 class Sample(NamedTuple):
-    """What the policy did in a batch of states (one per env)."""
+    """What the policy did in a batch of states (one per env), float32."""
 
-    obs: torch.Tensor  # [N, obs_dim] normalised
-    actions: torch.Tensor  # [N, act_dim]
-    log_probs: torch.Tensor  # [N]
-    values: torch.Tensor  # [N]
+    obs: np.ndarray  # [N, obs_dim] normalised
+    actions: np.ndarray  # [N, act_dim]
+    log_probs: np.ndarray  # [N]
+    values: np.ndarray  # [N]
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, terminated: torch.Tensor,
@@ -170,6 +171,9 @@ class ActorCritic:
             flatten_parameters(net)
         self.generator = torch.Generator(self.device).manual_seed(seed + 1)
         self.stats = RunningMeanStd(obs_dim) if config.obs_normalization else None
+        # acting runs in NumPy on copies of the nets' weights (fast/numpy_acting.py), learning in torch
+        self.acting_mean = NumpyMLP(self.policy, self.policy.mean.layers, config.activation)
+        self.acting_value = NumpyMLP(self.value, self.value.net.layers, config.activation)
 
     def observe(self, obs: np.ndarray) -> None:
         """Observations the run met, one row per env: the statistics learn from each."""
@@ -177,32 +181,30 @@ class ActorCritic:
             for row in obs:
                 self.stats.update(row)
 
-    def normalize(self, obs: np.ndarray) -> torch.Tensor:
-        scaled = self.stats.normalize(obs) if self.stats is not None else obs.astype(np.float32, copy=False)
-        return torch.as_tensor(scaled, device=self.device)
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """float32 [N, obs_dim], as the nets see them."""
+        return self.stats.normalize(obs) if self.stats is not None else np.asarray(obs, dtype=np.float32)
 
-    @torch.no_grad()
     def explore(self, obs: np.ndarray) -> Sample:
         """Sampled actions, their log-probabilities and the states' values, for a batch of raw observations."""
         scaled = self.normalize(obs)
-        mean, log_std = self.policy.mean(scaled), self.policy.log_std
-        noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
-        actions = mean + log_std.exp() * noise
+        mean = self.acting_mean(scaled)
+        log_std = self.policy.log_std.detach().cpu().numpy()
+        noise = torch.randn(mean.shape, generator=self.generator, device=self.device).cpu().numpy()
+        actions = mean + np.exp(log_std) * noise
         # gaussian_log_prob of these actions, from their noise: (a - mean) / std is the noise itself
-        log_probs = -0.5 * noise.square().sum(-1) - (log_std.sum() + 0.5 * LOG_2PI * len(log_std))
-        return Sample(scaled, actions, log_probs, self.value.net(scaled).squeeze(-1))
+        log_probs = -0.5 * np.square(noise).sum(-1) - (log_std.sum() + np.float32(0.5 * LOG_2PI * len(log_std)))
+        return Sample(scaled, actions, log_probs, self.acting_value(scaled)[:, 0])
 
-    @torch.no_grad()
-    def values(self, obs: np.ndarray) -> torch.Tensor:
+    def values(self, obs: np.ndarray) -> np.ndarray:
         """V of a batch of raw observations (the final ones of episodes cut by a time limit, a rollout's last)."""
-        return self.value(self.normalize(obs))
+        return self.acting_value(self.normalize(obs))[:, 0]
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """One action in [-1, 1]^act_dim: the mean, or with `explore` a sample."""
         batch = np.asarray(obs)[None]
-        action = self.explore(batch).actions if explore else self.policy(self.normalize(batch))[0]
-        return action[0].clamp(-1.0, 1.0).cpu().numpy()
+        action = self.explore(batch).actions if explore else self.acting_mean(self.normalize(batch))
+        return np.clip(action[0], -1.0, 1.0)
 
     def state_dict(self) -> dict[str, Any]:
         state = {"actor": self.policy.state_dict(), "critic": self.value.state_dict(),

@@ -96,7 +96,7 @@ class TRPO:
     def explore(self, obs: np.ndarray) -> Sample:
         return self.nets.explore(obs)
 
-    def values(self, obs: np.ndarray) -> torch.Tensor:
+    def values(self, obs: np.ndarray) -> np.ndarray:
         return self.nets.values(obs)
 
     def observe(self, obs: np.ndarray) -> None:

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import torch
 
+from arise.fast.versions import written_version
+
 
 class Bf16Copy:
-    """A bfloat16 copy of a flat float32 parameter tensor, re-cast when the original changed: an
-    in-place write to the flat tensor (Adam, soft update) or to a parameter (load_state_dict) bumps
-    that tensor's version counter."""
+    """A bfloat16 copy of a flat float32 parameter tensor, re-cast when the original changed (versions.py)."""
 
     def __init__(self, flat: torch.Tensor, params: list[torch.Tensor]) -> None:
         self.flat, self.params = flat, params
@@ -28,7 +28,7 @@ class Bf16Copy:
         self.version = ()
 
     def get(self) -> torch.Tensor:
-        version = (self.flat._version, *(p._version for p in self.params))
+        version = written_version(self.flat, self.params)
         if self.data is None or version != self.version:
             self.data = self.flat.to(torch.bfloat16) if self.data is None else self.data.copy_(self.flat)
             self.version = version

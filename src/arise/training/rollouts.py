@@ -107,39 +107,40 @@ class OnPolicyTrainer(RunFrame):
         env reward it collected."""
         c, n = self.config, self.config.n_envs
         length, begin = c.steps // n, self.step
-        obs = torch.empty(length, n, self.obs_dim)
-        actions = torch.empty(length, n, self.act_dim)
-        log_probs, values, rewards, final_values = (torch.zeros(length, n) for _ in range(4))
-        terminated, truncated = (torch.zeros(length, n, dtype=torch.bool) for _ in range(2))
+        obs = np.empty((length, n, self.obs_dim), dtype=np.float32)  # NumPy while collecting: cheap to write a row
+        actions = np.empty((length, n, self.act_dim), dtype=np.float32)
+        log_probs, values, rewards, final_values = (np.zeros((length, n), dtype=np.float32) for _ in range(4))
+        terminated, truncated = (np.zeros((length, n), dtype=bool) for _ in range(2))
         collected = 0.0
         for t in range(length):
             sample = self.agent.explore(self.obs)
             # kept before the step: the observations may be a view of the buffer the vector env writes next
-            obs[t], actions[t], log_probs[t], values[t] = sample  # on the CPU: rollouts are small
-            clipped = sample.actions.clamp(-1.0, 1.0).cpu().numpy()  # the env boundary scales [-1, 1] to its range
+            obs[t], actions[t], log_probs[t], values[t] = sample
+            clipped = np.clip(sample.actions, -1.0, 1.0)  # the env boundary scales [-1, 1] to its range
             next_obs, reward, term, trunc, info = self.env.step(clipped)
             self.step += n
             collected += float(reward.sum())
             learnt = reward * c.reward_multiply
-            rewards[t] = torch.as_tensor(self.scaler(learnt, term | trunc) if self.scaler else learnt)
-            terminated[t], truncated[t] = torch.as_tensor(term), torch.as_tensor(trunc)
+            rewards[t] = self.scaler(learnt, term | trunc) if self.scaler else learnt
+            terminated[t], truncated[t] = term, trunc
             self.agent.observe(next_obs)  # the statistics first, as VecNormalize: final observations use them
             if trunc.any():  # a time limit: the episode would go on from its final observation
-                final = np.stack(info["final_obs"][trunc])
-                final_values[t, torch.as_tensor(trunc)] = self.agent.values(final).cpu()
+                final_values[t, trunc] = self.agent.values(np.stack(info["final_obs"][trunc]))
             self.obs = next_obs
-        following = torch.cat([values[1:], self.agent.values(self.obs).cpu()[None]])
-        next_values = torch.where(truncated, final_values, following)
-        advantages = gae(rewards, values, next_values, terminated, terminated | truncated, c.gamma, c.gae_lambda)
-        flat = (obs, actions, log_probs, values, advantages, advantages + values)
+        following = np.concatenate([values[1:], self.agent.values(self.obs)[None]])
+        next_values, ended = np.where(truncated, final_values, following), terminated | truncated
+        advantages = gae(*map(torch.from_numpy, (rewards, values, next_values, terminated, ended)), c.gamma,
+                         c.gae_lambda)
+        flat = [*map(torch.from_numpy, (obs, actions, log_probs, values))]
+        flat += [advantages, advantages + flat[3]]  # the value net's targets: advantages + values
         rollout = Rollout(*(part.reshape(length * n, *part.shape[2:]).to(self.device) for part in flat))
-        return rollout, self._finished_episodes(begin, terminated | truncated), collected
+        return rollout, self._finished_episodes(begin, ended), collected
 
-    def _finished_episodes(self, begin: int, ended: torch.Tensor) -> list[dict[str, float]]:
+    def _finished_episodes(self, begin: int, ended: np.ndarray) -> list[dict[str, float]]:
         """The rollout's finished episodes, in the order they ended, written to episodes.csv."""
         per_env = [deque(records) for records in self.env.call("take_finished")]
         finished = []
-        for t, index in ended.nonzero().tolist():  # row-major: by step, then by env
+        for t, index in np.argwhere(ended).tolist():  # row-major: by step, then by env
             record = per_env[index].popleft()
             self.episodes += 1
             self.nonfinite += int(record.pop("nonfinite"))

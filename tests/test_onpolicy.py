@@ -141,7 +141,7 @@ def test_one_update_on_a_real_rollout(tmp_path, algorithm: str) -> None:
     agent = trainer.agent
     policy_before = agent.nets.policy.flat_parameters.clone()
     with torch.no_grad():
-        mean_old, log_std_old = agent.nets.policy(rollout.obs)
+        mean_old, log_std_old = (part.clone() for part in agent.nets.policy(rollout.obs))  # the update writes log_std
     stats = agent.update(rollout)
     assert all(math.isfinite(value) for value in stats.values()), stats
     assert not torch.equal(agent.nets.policy.flat_parameters, policy_before)  # it learnt

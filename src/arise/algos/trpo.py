@@ -119,7 +119,8 @@ class TRPO:
         parameters, theta_old = policy.flat_params, policy.flat_parameters  # theta: the policy's one flat tensor
         advantages = (rollout.advantages - rollout.advantages.mean()) / (rollout.advantages.std() + 1e-8)
         with torch.no_grad():
-            mean_old, log_std_old = policy(rollout.obs)
+            mean_old, log_std = policy(rollout.obs)
+            log_std_old = log_std.clone()  # policy() hands out the parameter itself, which the line search writes
 
         def surrogate_and_kl() -> tuple[torch.Tensor, torch.Tensor]:
             mean, log_std = policy(rollout.obs)

@@ -200,6 +200,28 @@ def test_trpos_value_step_by_hand_is_the_reference() -> None:
     assert torch.allclose(by_hand.nets.value.flat_parameters, reference.nets.value.flat_parameters, atol=1e-6)
 
 
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_trpos_fisher_vector_product_by_hand_is_autograds_hessian_of_the_kl(activation: str) -> None:
+    """At the rollout's policy, as the conjugate gradient uses it, on a policy with log_std away from 0."""
+    from arise.algos.onpolicy import gaussian_kl
+
+    config = validate({"algorithm": "trpo", "actor_layers": [16, 8], "activation": activation, "log_std_init": -0.7,
+                       "cg_damping": 0.05})
+    agent = make_algorithm(config, 5, 3, seed=5)
+    batch = random_rollout(agent, 64, seed=6)
+    policy = agent.nets.policy
+    with torch.no_grad():
+        mean_old, log_std_old = (part.clone() for part in policy(batch.obs))
+    mean, log_std = policy(batch.obs)
+    reference = agent.reference_fisher(gaussian_kl(mean_old, log_std_old, mean, log_std).mean())
+    by_hand = agent._fisher_by_hand(batch.obs)
+    generator = torch.Generator().manual_seed(7)
+    for _ in range(3):
+        v = torch.randn(policy.flat_parameters.numel(), generator=generator)
+        expected = reference(v)
+        assert torch.allclose(by_hand(v), expected, rtol=1e-4, atol=1e-6 * float(expected.abs().max()))
+
+
 class NaNAtThirdStep(gym.Env):
     """A pure-logic stand-in for a simulator that emits NaN (as Roboschool did): observations count the steps."""
 

@@ -11,7 +11,8 @@ taking the first step whose KL is at most max_kl and whose surrogate improves on
 none does within line_search_steps. The value net then regresses on the TD(lambda) returns by Adam
 (critic_learning_rate; value_iterations passes of minibatches of batch_size), as sb3-contrib's TRPO does, whose
 values RL Zoo tunes (its KL runs the other way, KL(new || old): at theta_old both have the Hessian F). The value
-net's steps run by hand (fast/onpolicy_update.py) unless fast is None; reference_value_step is their reference.
+net's steps and the Fisher-vector products run by hand (fast/onpolicy_update.py) unless fast and fisher are None;
+reference_value_step and reference_fisher are their references.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from arise.algos.onpolicy import (
     gaussian_log_prob,
 )
 from arise.config import RunConfig
-from arise.fast.onpolicy_update import ValueByHand
+from arise.fast.onpolicy_update import FisherByHand, ValueByHand
 
 # (surrogate L, mean KL from the rollout's policy) of the policy with these flat parameters
 Evaluate = Callable[[torch.Tensor], tuple[float, float]]
@@ -86,8 +87,10 @@ class TRPO:
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.nets = ActorCritic(config, obs_dim, act_dim, seed)
         self.critic_optimizer = adam(self.nets.value, config.critic_learning_rate)
-        # the value net's steps by hand (None: the reference runs, as tests/test_onpolicy.py has it)
+        # the value net's steps and the Fisher-vector products by hand (None: the references run, as
+        # tests/test_onpolicy.py has it)
         self.fast: ValueByHand | None = ValueByHand(self.nets.value, self.critic_optimizer)
+        self.fisher: FisherByHand | None = FisherByHand(self.nets.policy)
 
     # --- acting: the shared half ------------------------------------------------------------------
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
@@ -128,11 +131,8 @@ class TRPO:
             return (ratio * advantages).mean(), gaussian_kl(mean_old, log_std_old, mean, log_std).mean()
 
         surrogate, kl = surrogate_and_kl()
-        g = flat(torch.autograd.grad(surrogate, parameters, retain_graph=True))
-        kl_grad = flat(torch.autograd.grad(kl, parameters, create_graph=True))
-
-        def fisher_vector(v: torch.Tensor) -> torch.Tensor:  # (F + damping I) v, F the Hessian of the KL
-            return flat(torch.autograd.grad(kl_grad @ v, parameters, retain_graph=True)) + c.cg_damping * v
+        g = flat(torch.autograd.grad(surrogate, parameters, retain_graph=self.fisher is None))
+        fisher_vector = self._fisher_by_hand(rollout.obs) if self.fisher is not None else self.reference_fisher(kl)
 
         direction = conjugate_gradient(fisher_vector, g, c.cg_iterations)
         beta = math.sqrt(2 * c.max_kl / float(direction @ fisher_vector(direction)))
@@ -153,6 +153,21 @@ class TRPO:
             return {"policy_objective": float(new_surrogate), "kl_divergence": float(new_kl),
                     "line_search_success": float(accepted is not None), "step_fraction": fraction,
                     "entropy": float(gaussian_entropy(policy.log_std))}
+
+    def reference_fisher(self, kl: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """v -> (F + cg_damping I) v, F the Hessian of the mean KL (`kl`, at theta_old) by double backpropagation."""
+        parameters = self.nets.policy.flat_params
+        kl_grad = flat(torch.autograd.grad(kl, parameters, create_graph=True))
+
+        def fisher_vector(v: torch.Tensor) -> torch.Tensor:
+            return flat(torch.autograd.grad(kl_grad @ v, parameters, retain_graph=True)) + self.config.cg_damping * v
+
+        return fisher_vector
+
+    def _fisher_by_hand(self, obs: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The same products, by fast/onpolicy_update.py's FisherByHand."""
+        self.fisher.at(obs)
+        return lambda v: self.fisher(v, self.config.cg_damping)
 
     def _fit_values(self, rollout: Rollout) -> float:
         """value_iterations passes of Adam on the mean squared error to the returns; the mean loss."""

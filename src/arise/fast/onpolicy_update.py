@@ -32,12 +32,15 @@ class MlpPass:
     def __init__(self, owner: nn.Module, mlp: nn.Module) -> None:
         self.layers = [(layer.weight, layer.bias) for layer in mlp.layers]  # views of the flat parameters
         self.tanh = mlp.activation is torch.tanh
-        self.grad = torch.zeros_like(owner.flat_parameters)  # in the owner's flat order (its FlatAdam's)
-        self.grad_views = [(self._view(owner, weight), self._view(owner, bias)) for weight, bias in self.layers]
+        # where each layer's weight and bias lie in the owner's flat order (its FlatAdam's)
+        self.spans = [tuple((owner.flat_offsets[id(p)], p.shape) for p in layer) for layer in self.layers]
+        self.grad = torch.zeros_like(owner.flat_parameters)
+        self.grad_views = self.views_of(self.grad)
 
-    def _view(self, owner: nn.Module, parameter: torch.Tensor) -> torch.Tensor:
-        offset = owner.flat_offsets[id(parameter)]
-        return self.grad[offset:offset + parameter.numel()].view(parameter.shape)
+    def views_of(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(weight, bias) of each layer as views of a flat vector in the owner's order."""
+        return [tuple(flat[offset:offset + shape.numel()].view(shape) for offset, shape in layer)
+                for layer in self.spans]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """[x, each hidden layer's output, the output]: what backward reads."""
@@ -60,6 +63,21 @@ class MlpPass:
                 grad = grad @ self.layers[depth][0]
                 below = activations[depth]
                 grad = grad.addcmul_(grad, below.square(), value=-1.0) if self.tanh else grad.mul_(below > 0)
+
+
+    def jvp(self, activations: list[torch.Tensor], direction: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+        """d(output) along a direction in parameter space ((dW, db) a layer), at forward's activations: for
+        y = act(x W' + b), dy = act'(y) * (dx W' + x dW' + db)."""
+        grad = None
+        for depth, ((weight, _), (d_weight, d_bias)) in enumerate(zip(self.layers, direction, strict=True)):
+            tangent = torch.addmm(d_bias, activations[depth], d_weight.t())
+            if grad is not None:
+                tangent.addmm_(grad, weight.t())
+            if depth == len(self.layers) - 1:
+                return tangent
+            above = activations[depth + 1]
+            grad = tangent.addcmul_(tangent, above.square(), value=-1.0) if self.tanh else tangent.mul_(above > 0)
+        raise AssertionError("an MLP has at least one layer")
 
 
 class PPOByHand:
@@ -126,3 +144,35 @@ class ValueByHand:
         self.optimizer.apply_flat(self.value.grad)
         return loss
 
+
+
+class FisherByHand:
+    """TRPO's Fisher-vector product (F + damping I) v at the rollout's policy, F the Hessian of the mean KL there,
+    without differentiating twice. For the Gaussian policy of algos/onpolicy.py, at theta_old (mu = mu_old):
+
+        d2 KL / d mu_i^2 = 1 / sigma_i^2,   d2 KL / d log_std_i^2 = 2,   d2 KL / d mu_i d log_std_i = 0
+
+    and the terms through mu's own second derivatives are multiplied by mu - mu_old = 0, so with J the mean's
+    Jacobian per state, F v = [J' (J v_mu / sigma^2) / B, 2 v_log_std]: one forward-mode and one backward pass.
+    tests/test_onpolicy.py checks it against TRPO's reference, autograd's Hessian-vector product."""
+
+    def __init__(self, policy: nn.Module) -> None:
+        self.mean = MlpPass(policy, policy.mean)
+        self.log_std = policy.log_std
+        offset = policy.flat_offsets[id(policy.log_std)]
+        self.log_std_span = slice(offset, offset + policy.log_std.numel())
+        self.trace: list[torch.Tensor] = []
+
+    @torch.no_grad()
+    def at(self, obs: torch.Tensor) -> None:
+        """The rollout's states at the current (old) policy: what each product reads."""
+        self.trace = self.mean.forward(obs)
+        self.scale = (-2 * self.log_std).exp() / len(obs)  # 1 / (sigma^2 B)
+
+    @torch.no_grad()
+    def __call__(self, v: torch.Tensor, damping: float) -> torch.Tensor:
+        tangent = self.mean.jvp(self.trace, self.mean.views_of(v))
+        self.mean.backward(self.trace, tangent.mul_(self.scale))
+        product = self.mean.grad.add(v, alpha=damping)
+        product[self.log_std_span] += 2 * v[self.log_std_span]
+        return product

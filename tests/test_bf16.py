@@ -179,3 +179,22 @@ def test_training_refuses_bf16_on_a_cpu_without_bf16_products_and_a_resume_may_s
         resume(tmp_path / "r", ["epochs=2"])
     assert resume(tmp_path / "r", ["epochs=2", "precision=fp32"]).history[-1]["step"] == 2 * TINY["steps"]
     assert read_json(tmp_path / "r" / "config.json")["precision"] == "fp32"
+
+
+@pytest.mark.parametrize(("native", "extra", "chosen"), [(True, {}, "bf16"), (False, {}, "fp32"),
+                                                          (True, {"algorithm": "ddpg", "dropout": 0.1}, "fp32")])
+def test_precision_auto_takes_bf16_only_where_the_cpu_multiplies_in_it_and_the_run_keeps_its_choice(
+        tmp_path, monkeypatch, capsys, native: bool, extra: dict, chosen: str) -> None:
+    values = {**TINY, "algorithm": "sac", "actor_batch_norm": False, "critic_batch_norm": False, "epochs": 1,
+              "precision": "auto", **extra}
+    monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: native)
+    train(validate(values), tmp_path, "r")
+    assert f"precision: {chosen} (auto: " in capsys.readouterr().out
+    assert read_json(tmp_path / "r" / "config.json")["precision"] == chosen
+    monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: not native)  # resumed on the other kind of CPU
+    if chosen == "bf16":
+        with pytest.raises(ConfigError, match="precision=fp32"):
+            resume(tmp_path / "r", ["epochs=2"])
+    else:
+        assert resume(tmp_path / "r", ["epochs=2"]).history[-1]["step"] == 2 * TINY["steps"]
+        assert read_json(tmp_path / "r" / "config.json")["precision"] == "fp32"

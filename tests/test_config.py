@@ -48,7 +48,7 @@ def test_unknown_key_names_the_closest_valid_one() -> None:
     ({"load_weights": True}, "weights_path is empty"),
     ({"noise_type": "pink"}, "noise_type: Input should be 'ou' or 'gaussian'"),
     ({"precision": "bf16", "dropout": 0.1}, "precision bf16 runs DDPG's hand-derived update, which has no dropout"),
-    ({"precision": "fp16"}, "precision: Input should be 'fp32' or 'bf16'"),
+    ({"precision": "fp16"}, "precision: Input should be 'fp32', 'bf16' or 'auto'"),
     ({"obs_normalization": True, "state_range": 10}, "obs_normalization and state_range both rescale observations"),
     ({"batch_size": 1}, "batch norm needs batch_size >= 2"),  # ddpg's default nets have batch norm
     ({"sigma": float("inf")}, "sigma: Input should be a finite number"),

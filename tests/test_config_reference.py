@@ -103,7 +103,7 @@ def test_the_walking_recipes_are_sacs_presets_with_their_levers(body: str) -> No
     assert f"walk/{body}" in cfg.preset_names()
     walk, sac = cfg.load(f"walk/{body}"), cfg.load(f"sac/{body}")
     assert walk.env == body and walk.algorithm == "sac"
-    assert walk.mirror_augmentation and walk.symmetry_loss == 4 and walk.save_buffer and walk.precision == "bf16"
+    assert walk.mirror_augmentation and walk.symmetry_loss == 4 and walk.save_buffer and walk.precision == "auto"
     assert not walk.env_process  # as the walking runs trained
     assert cfg.differing_keys(walk, sac, RECIPE_KEYS) == set()
     assert "0601bfc" in walk.description and "docs/results.md" in walk.description

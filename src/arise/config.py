@@ -384,10 +384,12 @@ class RuntimeKeys(Group):
                               "builds the env by name; an id your own code registered at run time goes along "
                               "as its registration, unless its entry point is a callable (register it as a "
                               "'module:Class' string).", json_schema_extra=only(*OFF_POLICY))
-    precision: Literal["fp32", "bf16"] = Field(
+    precision: Literal["fp32", "bf16", "auto"] = Field(
         "fp32", description="bf16: hidden layers multiply in bfloat16 during updates (AMX / AVX-512 BF16 CPUs: "
         "~3x faster matrix products); weights, optimiser, batch-norm statistics, output layers, losses and acting "
-        "stay float32.", json_schema_extra=only(*OFF_POLICY))
+        "stay float32. auto: bf16 where the run's device is a CPU with those units (and DDPG has no dropout), "
+        "fp32 elsewhere; the run's config.json records the choice, which its resume keeps.",
+        json_schema_extra=only(*OFF_POLICY))
     critic_loss_limit: float = Field(0.0, ge=0, description="Stop the run when an epoch's mean critic loss exceeds "
                                      "this many times the median of the previous (up to 50) epochs' (from 10 on; "
                                      "counted afresh after a resume without the replay memory), before the "

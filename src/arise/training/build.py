@@ -10,7 +10,7 @@ import torch
 
 from arise import runtime
 from arise.algos import Algorithm
-from arise.config import RunConfig
+from arise.config import OFF_POLICY, RunConfig
 from arise.envs.bodies import BodyProbe, component_names
 from arise.errors import CheckpointError, ConfigError
 from arise.replay import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
@@ -30,6 +30,23 @@ def check_device(config: RunConfig) -> str:
                           f"{torch.backends.cpu.get_cpu_capability()} without them, where bf16 products run 3-65x "
                           "slower than float32: use --set precision=fp32 (a resume may change it)")
     return device
+
+
+def resolve_precision(config: RunConfig) -> RunConfig:
+    """`precision: auto` made fp32 or bf16 for this machine (printed), before the run's config.json is written."""
+    if config.precision != "auto" or config.algorithm not in OFF_POLICY:  # on-policy updates read no precision
+        return config
+    device = "cuda" if config.torch_device == "auto" and torch.cuda.is_available() else config.torch_device
+    if device != "cpu":
+        chosen, reason = "fp32", f"the device is {device}"
+    elif config.algorithm == "ddpg" and config.dropout > 0:
+        chosen, reason = "fp32", "DDPG's bf16 update has no dropout"
+    elif runtime.cpu_has_bf16_products():
+        chosen, reason = "bf16", "this CPU has bfloat16 matrix units"
+    else:
+        chosen, reason = "fp32", f"this CPU ({torch.backends.cpu.get_cpu_capability()}) has no bfloat16 matrix units"
+    print(f"precision: {chosen} (auto: {reason})")
+    return config.model_copy(update={"precision": chosen})
 
 
 def seed_everything(seed: int) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 from arise.config import ON_POLICY, READ_ONLY_BY, RunConfig, ignored_keys, is_whole_number, validate
 from arise.errors import ConfigError
 from arise.training import runlock
+from arise.training.build import resolve_precision
 from arise.training.frame import EvaluationCallback, TrainResult
 from arise.training.logs import run_config_path
 from arise.training.loop import Trainer
@@ -23,6 +24,7 @@ def train(config: RunConfig, runs_root: str | Path = Path("runs"), name: str | N
         raise ConfigError(f"train() takes a RunConfig (load_config builds one), not a {type(config).__name__}")
     ignored = ignored_keys(config)  # of the keys it was given, before they are all set by validating again
     config = validate(config.model_dump(), source="config")  # again: model_copy(update=...) skips validation
+    config = resolve_precision(config)
     run_dir = new_run_dir(config, Path(runs_root), name)
     trainer = trainer_class(config)(config, run_dir, on_evaluation)  # all checked before a directory is made
     running = False
@@ -53,6 +55,7 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None,
     config_path = run_config_path(run_dir)
     with runlock.training(run_dir):  # before reading the checkpoint: a trainer there may still write a newer one
         config, saved = resumable(run_dir, config_path, overrides)
+        config = resolve_precision(config)  # where an override asks for auto
         threads = saved["progress"].get("threads") if isinstance(saved["progress"], dict) else None
         trainer = trainer_class(config)(config, run_dir, on_evaluation, resuming=True,
                           threads=threads if is_whole_number(threads) and threads > 0 else None)

@@ -270,6 +270,8 @@ def test_status_splits_the_last_evaluation_into_reward_a_step_where_the_body_rep
     (["render", "p.pt", "--frame-skip", "0"], "--frame-skip: must be at least 1 (got 0)"),
     (["random", "pendulum", "--episodes", "-1"], "--episodes: must be at least 1 (got -1)"),
     (["sweep", "s.json", "--workers", "0"], "--workers: must be at least 1 (got 0)"),
+    (["plot", "runs/x", "--hours", "0"], "--hours: must be a number of hours above 0 (got 0)"),
+    (["plot", "runs/x", "--hours", "inf"], "--hours: must be a number of hours above 0 (got inf)"),
 ])
 def test_numbers_that_cannot_work_are_refused_before_anything_runs(args, message, capsys) -> None:
     with pytest.raises(SystemExit) as exit_info:
@@ -334,7 +336,7 @@ def test_damaged_run_files_get_one_line_errors_from_status_and_plot(tmp_path, ca
         assert f"line {evaluated + 1}, column eval/mean_return: 'inf' is not a return" in capsys.readouterr().err
     metrics.write_text("step,eval/mean_return\n100,-5\n200,-3\n")  # not a file arise wrote
     assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == EXIT_USER_ERROR
-    assert "has no train/critic_loss column" in capsys.readouterr().err
+    assert "has no train/critic_loss or train/value_loss column" in capsys.readouterr().err
     metrics.write_text(lines[0] + "\n")  # no epoch logged yet
     assert main(["plot", str(run), "--out", str(tmp_path / "p.png")]) == EXIT_USER_ERROR
     assert "has no evaluation yet" in capsys.readouterr().err

@@ -8,7 +8,16 @@ import pytest
 from arise.cli import EXIT_USER_ERROR, main
 from arise.config import RunConfig
 from arise.errors import AriseError, CheckpointError, ConfigError
-from arise.studies.aggregate import bootstrap_ci, iqm, load_groups, table
+from arise.studies.aggregate import (
+    Group,
+    bootstrap_ci,
+    drop_after_best,
+    first_standing,
+    iqm,
+    load_groups,
+    standing,
+    table,
+)
 from arise.studies.sweep import load_study, run_sweep, write_summary
 from arise.training.logs import read_csv
 
@@ -171,6 +180,36 @@ def test_plot_aggregates_a_sweep(tmp_path, capsys) -> None:
     assert "neither a sweep directory" in capsys.readouterr().err
 
 
+def test_stability_measures_by_hand() -> None:
+    returns = np.array([[1.0, 5.0, 2.0, 4.0], [0.0, 1.0, 2.0, 3.0], [3.0, 1.0, 0.5, 2.0]])
+    assert drop_after_best(returns).tolist() == [3.0, 0.0, 2.5]  # best 5 then 2; best last; best first then 0.5
+    falls = np.array([[3, 1, 0, 0], [2, 2, 2, 1], [0, 4, 0, 0]], dtype=float)
+    g = Group("g", np.array([10, 20, 30, 40]), returns, np.array([[0.1, 0.2, 0.3, 0.4]] * 3), falls,
+              np.zeros((3, 1)), np.array([10]))
+    assert first_standing(g) == [2, None, 0]
+    assert standing(g) == "2 of 3, median 20 steps (0.20 h)"  # the median of steps 30 and 10
+    assert standing(Group("p", g.steps, returns, g.hours, np.zeros_like(falls), g.critic_loss, g.loss_steps)) == \
+        "no falls in any evaluation"
+
+
+def test_plot_compares_on_policy_runs_at_equal_wall_clock(tmp_path, capsys) -> None:
+    from arise.config import validate
+    from arise.training.run import train
+
+    for seed in (0, 1):
+        train(validate({"algorithm": "ppo", "env": "pendulum", "steps": 64, "n_envs": 2, "batch_size": 32,
+                        "n_epochs": 1, "epochs": 3, "actor_layers": [8], "critic_layers": [8], "eval_interval": 1,
+                        "eval_episodes": 1, "plot": "none", "seed": seed, "threads": 1}), tmp_path, f"s{seed}")
+    runs = [str(tmp_path / f"s{seed}") for seed in (0, 1)]
+    hours = max(read_csv(tmp_path / f"s{seed}" / "metrics.csv")["time/elapsed_s"][1] for seed in (0, 1)) / 3600
+    cut = load_groups([tmp_path / "s0", tmp_path / "s1"], seeds_of="ppo", hours=hours)["ppo"]
+    assert cut.steps.tolist() == [64, 128] and cut.critic_loss.shape == (2, 2)  # the value loss, to the band's end
+    assert main(["plot", *runs, "--seeds-of", "ppo", "--x", "hours", "--out", str(tmp_path / "t.png")]) == 0
+    assert "| ppo | 2 | 192 (0.00 h) |" in (tmp_path / "t.md").read_text()
+    assert main(["plot", *runs, "--seeds-of", "ppo", "--hours", "1e-12"]) == EXIT_USER_ERROR
+    assert "did not evaluate within 1e-12 hours of training" in capsys.readouterr().err
+
+
 def test_plot_pools_runs_trained_apart_as_the_seeds_of_one_band(tmp_path, capsys) -> None:
     from arise.config import load
     from arise.training.run import train
@@ -243,7 +282,7 @@ def test_plot_refuses_what_it_would_pool_or_overwrite_unasked(tmp_path, capsys, 
     assert notes.read_text() == "# my notes\n"
     assert main(["plot", first, "--out", str(tmp_path / "table.png")]) == 0
     assert main(["plot", first, "--out", str(tmp_path / "table.png")]) == 0  # its own table: rewritten
-    assert "| p | 1 | 100 |" in (tmp_path / "table.md").read_text()  # the final step is named
+    assert "| p | 1 | 100 (0.00 h) |" in (tmp_path / "table.md").read_text()  # the final step is named
     monkeypatch.chdir(first)
     assert main(["plot", "."]) == 0 and (tmp_path / "p" / "p.png").is_file()  # named after the directory
     (tmp_path / "best").symlink_to(first)  # a link is named as the link, not as its target

@@ -37,6 +37,14 @@ def seed_int(text: str) -> int:
     return value
 
 
+def positive_hours(text: str) -> float:
+    """argparse type: a number of hours > 0."""
+    value = float(text)
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of hours above 0 (got {text})")
+    return value
+
+
 def given(text: str) -> str:
     """argparse type: a path or name that is not empty (`--resume "$RUN"` with RUN unset must not
     quietly mean "no --resume")."""
@@ -188,7 +196,7 @@ def _plot(args: argparse.Namespace) -> None:
     from arise.studies.aggregate import figure, load_groups, table
 
     paths = [Path(p) for p in args.paths]
-    groups = load_groups(paths, args.seeds_of)
+    groups = load_groups(paths, args.seeds_of, args.hours)
     title = args.title or args.seeds_of or Path(os.path.abspath(paths[0])).name
     # the title names the default file: a title holding a path ("plots/learning_curve") must not reach one
     file_name = re.sub(r'[/\\:*?"<>|]+', "_", title).strip(" ._") or "plot"
@@ -199,7 +207,7 @@ def _plot(args: argparse.Namespace) -> None:
     if notes.is_file() and not notes.read_text(errors="replace").startswith((PLOT_TABLE_MARK, OLD_PLOT_TABLE)):
         raise AriseError(f"'{notes}' exists and arise plot did not write it (the table goes beside the figure): "
                          "give --out another name")
-    figure(groups, out, title)
+    figure(groups, out, title, against_hours=args.x == "hours")
     markdown = table(groups)
     notes.write_text(f"{PLOT_TABLE_MARK}\n{markdown}\n")
     print(markdown)
@@ -338,8 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     plt_ = sub.add_parser("plot", help="curves with 95%% bootstrap bands, IQM table, across seeds",
                           description="Aggregate sweep directories or run directories: learning curves per "
-                          "configuration with mean and 95% bootstrap CI over seeds, critic loss, and a "
-                          "markdown table of the final return and its IQM.")
+                          "configuration with mean and 95% bootstrap CI over seeds, critic or value loss, and a "
+                          "markdown table of the final return, its IQM, the largest drop after each run's best and "
+                          "when its runs first stood.")
     plt_.add_argument("paths", type=given, nargs="+", help="sweep or run directories")
     plt_.add_argument("--out", type=given,
                       help="PNG path (default: FIRST_PATH/TITLE.png); the table goes beside it as .md")
@@ -347,6 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     plt_.add_argument("--seeds-of", type=given, metavar="LABEL",
                       help="pool the run directories as seeds of one configuration called LABEL (runs trained "
                       "apart; they must differ only in seed and resumable settings)")
+    plt_.add_argument("--hours", type=positive_hours, help="each run's evaluations within this much training "
+                      "wall-clock only (time/elapsed_s): compare at equal time")
+    plt_.add_argument("--x", choices=["steps", "hours"], default="steps", help="the curves' x axis")
     plt_.set_defaults(func=_plot)
 
     status = sub.add_parser("status", help="where a run stands: progress, speed, evaluations, checkpoint",

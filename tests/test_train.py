@@ -243,3 +243,25 @@ def test_a_resume_that_turns_best_check_on_scores_best_pt_on_the_held_out_episod
     assert "scored again" not in capsys.readouterr().out
     resume(run, ["epochs=6", "best_check_episodes=0"])  # turned off: scored on the evaluation alone again
     assert "scored again on 1 evaluation and 0 held-out episodes" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("algorithm", ["ddpg", "ppo"])
+def test_max_hours_ends_the_run_with_the_first_epoch_past_it_and_a_resume_may_give_it_more(
+        tmp_path, algorithm: str) -> None:
+    from arise.studies.sweep import status
+    from arise.training import checkpoint
+    from arise.training.run import resume
+
+    values = {**TINY, "epochs": 5, "eval_interval": 0, "checkpoint_interval": 10, "max_hours": 1e-9}
+    if algorithm == "ppo":
+        values = {**values, "algorithm": "ppo", "steps": 64, "n_envs": 2, "batch_size": 32, "n_epochs": 1,
+                  "warm_up": 0}
+    config = validate(values)
+    train(config, tmp_path, "r")
+    run = tmp_path / "r"
+    columns = read_csv(run / "metrics.csv")
+    assert len(columns["step"]) == 1 and np.isfinite(columns["eval/mean_return"][0])  # evaluated, as a last epoch
+    assert checkpoint.load(run)["epoch"] == 1 and status(run, config) == "done"  # a sweep counts it finished
+    resume(run, ["max_hours=0"])  # the budget lifted: on to its epochs
+    assert len(read_csv(run / "metrics.csv")["step"]) == 5 and checkpoint.load(run)["epoch"] == 5
+

@@ -136,6 +136,10 @@ class RunKeys(Group):
     algorithm: Literal["ddpg", "td3", "sac", "ppo", "trpo"] = Field(
         "ddpg", description="Learning algorithm: DDPG, TD3 and SAC learn off-policy from a replay memory, PPO and "
         "TRPO on-policy from rollouts over vector envs.")
+    max_hours: float = Field(0.0, ge=0, allow_inf_nan=False, description="A wall-clock budget for training, in "
+                             "hours (time/elapsed_s, resumes included): the run ends with the first epoch past it, "
+                             "evaluated and checkpointed as a last epoch is; 0: epochs alone decide. For comparing "
+                             "algorithms of different speeds at equal time on one machine.")
 
 
 class ExplorationKeys(Group):

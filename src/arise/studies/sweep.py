@@ -127,7 +127,8 @@ def status(run_dir: Path, config: RunConfig) -> str:
     except CheckpointError as error:
         raise CheckpointError(f"{error} (sweep run '{run_dir}' was left as it is: move it away to train "
                               "it again)") from None
-    return "done" if saved["epoch"] >= config.epochs else "partial"
+    out_of_time = config.max_hours > 0 and float(saved["progress"].get("elapsed_s", 0)) >= config.max_hours * 3600
+    return "done" if saved["epoch"] >= config.epochs or out_of_time else "partial"
 
 
 def _refuse_other_config(run_dir: Path, config: RunConfig) -> None:

@@ -110,6 +110,15 @@ class RunFrame:
     def save_checkpoint(self, name: str, epoch: int, built: dict[str, Any] | None = None) -> None:
         raise NotImplementedError
 
+    def elapsed_s(self) -> float:
+        """Training wall-clock so far, the run's earlier sessions included."""
+        return self.elapsed_before + time.perf_counter() - self.started
+
+    def is_last_epoch(self, epoch: int) -> bool:
+        """The config's last epoch, or the first to end past max_hours."""
+        c = self.config
+        return epoch == c.epochs - 1 or (c.max_hours > 0 and self.elapsed_s() >= c.max_hours * 3600)
+
     def _progress_bar(self) -> tqdm:
         tqdm.write(str(self.threads))
         count = self.threads.threads
@@ -140,7 +149,7 @@ class RunFrame:
             "agent": agent_state, "epoch": epoch, "step": self.step, "episodes": self.episodes,
             "progress": {"best_eval": self.evaluator.best.score, "best_scored_on": list(self.evaluator.best.scored_on),
                          "recent_returns": list(self.recent_returns),
-                         "elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
+                         "elapsed_s": self.elapsed_s(),
                          "nonfinite": nonfinite, "nonfinite_logged": self.nonfinite_logged,
                          "threads": self.threads.threads},
         }

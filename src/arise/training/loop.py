@@ -123,7 +123,7 @@ class Trainer(RunFrame):
                 self._log(row)  # the epoch's row, for the record; no evaluation (best.pt, kept policies), no checkpoint
                 raise self.diverged(runaway, "a resume with its memory repeats the same updates: resume with other "
                                              "settings (or from best.pt), or with --set critic_loss_limit=0 to go on")
-            last = epoch == c.epochs - 1
+            last = self.is_last_epoch(epoch)
             if (c.eval_interval and (epoch + 1) % c.eval_interval == 0) or last:
                 row.update(self._evaluate(epoch))
             self._log(row)
@@ -135,7 +135,9 @@ class Trainer(RunFrame):
                 self.save_checkpoint(checkpoint.LATEST, epoch + 1)
             if "eval/mean_return" in row and self.on_evaluation is not None:  # after logging: a pruned run keeps it
                 self.on_evaluation(self.step, self.result.evaluations[-1][1])
-            if reset_due and not last:
+            if last:
+                break
+            if reset_due:
                 self._begin_episode(epoch + 1)
         progress.close()
 
@@ -242,7 +244,7 @@ class Trainer(RunFrame):
         """The epoch's metrics.csv row, before its evaluation's columns."""
         return {
             "epoch": epoch, "step": self.step,
-            "time/elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
+            "time/elapsed_s": self.elapsed_s(),
             # an epoch of no steps (its steps were all run before a stop) has no rate
             "time/sps": steps / elapsed if elapsed > 0 and steps else float("nan"),
             "rollout/epoch_reward": tally.reward,

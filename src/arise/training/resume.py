@@ -23,11 +23,11 @@ from arise.training.build import new_memory, weights_minus_one
 from arise.training.state import Trainer
 
 # What a resume may change that leaves what a run learns alone, so that sweeps and seed bands ignore it too:
-# resume_refill acts only in a memory-less resume, precision is arithmetic, and the tolerances change what is
-# learnt only where they stop it
+# resume_refill acts only in a memory-less resume, precision is arithmetic, and the tolerances and the time budget
+# change what is learnt only where they stop it
 RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "best_check_episodes",
                          "checkpoint_interval", "threads", "save_buffer", "keep_policies", "description",
-                         "resume_refill", "precision", "max_nonfinite", "critic_loss_limit"}
+                         "resume_refill", "precision", "max_nonfinite", "critic_loss_limit", "max_hours"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
 RESUMABLE_LEARNING = {"reward_weights", "actor_learning_rate", "critic_learning_rate", "lr_decay_milestones",

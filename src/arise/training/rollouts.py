@@ -88,7 +88,7 @@ class OnPolicyTrainer(RunFrame):
             losses = self.agent.update(rollout)
             row = self._epoch_row(epoch, time.perf_counter() - epoch_start, finished, reward, losses)
             row["time/rollout_s"], row["time/update_s"] = collected - epoch_start, time.perf_counter() - collected
-            last = epoch == c.epochs - 1
+            last = self.is_last_epoch(epoch)
             if (c.eval_interval and (epoch + 1) % c.eval_interval == 0) or last:
                 row.update(self._evaluate(epoch))
             self._log(row)
@@ -100,6 +100,8 @@ class OnPolicyTrainer(RunFrame):
                 self.save_checkpoint(checkpoint.LATEST, epoch + 1)
             if "eval/mean_return" in row and self.on_evaluation is not None:  # after logging: a pruned run keeps it
                 self.on_evaluation(self.step, self.result.evaluations[-1][1])
+            if last:
+                break
         progress.close()
 
     def _collect(self) -> tuple[Rollout, list[dict[str, float]], float]:
@@ -157,7 +159,7 @@ class OnPolicyTrainer(RunFrame):
         c = self.config
         return {
             "epoch": epoch, "step": self.step,
-            "time/elapsed_s": self.elapsed_before + time.perf_counter() - self.started,
+            "time/elapsed_s": self.elapsed_s(),
             "time/sps": c.steps / elapsed if elapsed > 0 else float("nan"),
             "rollout/epoch_reward": reward, "rollout/reward_per_action": reward / c.steps,
             "rollout/episodes": len(finished), "rollout/nonfinite": self.nonfinite - self.nonfinite_logged,

@@ -142,3 +142,8 @@ def test_reweigh_changes_the_rewards_whose_components_are_kept() -> None:
     reloaded.remember(np.zeros(3), np.zeros(2), 1.0, np.zeros(3), False, components=(1.0, 0.0))
     assert reloaded.reweigh(np.array([2.0, 0.0])) == 1
     np.testing.assert_allclose(reloaded.rewards[:5], [0.0, 1.0, 2.0, 3.0, 3.0])
+    # one saved before a later component (upright) was kept: the earlier ones reweigh, the later one is unknown
+    wider = ReplayBuffer(capacity=10, obs_dim=3, act_dim=2, seed=0, components=3)
+    wider.load_state_dict(buffer.state_dict())
+    assert wider.reweigh(np.array([1.0, 0.0, 0.0])) == 4 and wider.reweigh(np.array([0.0, 0.0, 5.0])) == 0
+    np.testing.assert_allclose(wider.rewards[:4], [0.0, 2.0, 4.0, 6.0])

@@ -91,14 +91,26 @@ def test_a_resume_that_changes_reward_weights_weighs_the_memorys_rewards_anew(tm
     train(validate({**TINY, "env": "humanoid", "epochs": 1, "warm_up": 100, "reward_multiply": 0.1,
                     "save_buffer": True, "reward_weights": {"progress": 3}}), tmp_path, "r")
     rewards, components = stored(tmp_path / "r")
-    np.testing.assert_allclose(rewards, 0.1 * components @ [1, 3, 1, 1, 1], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(rewards, 0.1 * components[:, :5] @ [1, 3, 1, 1, 1], rtol=1e-5, atol=1e-6)
     resumed = resume(tmp_path / "r", ["epochs=2", 'reward_weights={"progress": 1.5, "alive": 0.5}'])  # not refused
     assert resumed.history[-1]["step"] == 200
     assert read_json(tmp_path / "r" / "config.json")["reward_weights"] == {"progress": 1.5, "alive": 0.5}
     assert "the replay memory's 100 stored rewards take the new weights" in capsys.readouterr().out
     rewards, components = stored(tmp_path / "r")  # the 100 stored before the resume too, not only the new ones
     assert len(rewards) == 200 and abs(components[:, 1]).sum() > 0.1
-    np.testing.assert_allclose(rewards, 0.1 * components @ [0.5, 1.5, 1, 1, 1], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(rewards, 0.1 * components[:, :5] @ [0.5, 1.5, 1, 1, 1], rtol=1e-5, atol=1e-6)
+    # the torso's uprightness, cos(tilt) - 1, kept beside the components: upright_weight adds it, in a resume too
+    assert np.all(components[:, 5] <= 0) and components[:, 5].min() < -0.01
+    resume(tmp_path / "r", ["epochs=3", "upright_weight=2"])
+    rewards, components = stored(tmp_path / "r")
+    assert len(rewards) == 300 and "the replay memory's 200 stored rewards take the new weights" in \
+        capsys.readouterr().out
+    np.testing.assert_allclose(rewards, 0.1 * components @ [0.5, 1.5, 1, 1, 1, 2], rtol=1e-5, atol=1e-6)
+
+
+def test_upright_weight_needs_a_torso(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="upright_weight needs a body with a torso, and pendulum has none"):
+        Trainer(validate({**TINY, "upright_weight": 1.0}), tmp_path / "p")
 
 
 @pytest.mark.parametrize(("env", "hint"), [("humanoid", "its components: alive, progress"),

@@ -309,7 +309,7 @@ class TRPOKeys(Group):
 
 class BodyKeys(Group):
     """The levers that made the humanoids walk (the walk/ presets set them): a left-right mirror of the body in the
-    memory and in the policy's loss, and a training-only weighting of the body's reward."""
+    memory and in the policy's loss, and a training-only weighting of the body's reward and its posture."""
 
     TITLE = "Body levers"
     READ_BY = OFF_POLICY
@@ -332,6 +332,11 @@ class BodyKeys(Group):
         "plus (weight - 1) x that component; unnamed components keep weight 1. Evaluations and logged returns "
         "stay the env's own. A resume may change them: the replay memory keeps each step's components, so its "
         "stored rewards take the new weights too.")
+    upright_weight: float = Field(0.0, ge=0, allow_inf_nan=False, description="A training-only posture term for a "
+                                  "body with a torso (the humanoids, walker2d): the stored reward adds this times "
+                                  "cos(tilt) - 1, the torso's tilt from vertical (0 upright, -0.06 at 20 degrees, "
+                                  "-0.5 at 60). Evaluations score the env's own reward. A resume may change it "
+                                  "(the memory keeps each step's tilt).")
 
     @field_validator("reward_weights", mode="before")
     @classmethod

@@ -145,9 +145,10 @@ class ReplayBuffer:
     ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
 
     def reweigh(self, change: np.ndarray) -> int:
-        """Add `change` . components to every stored reward whose components are known; returns how many."""
-        known = np.flatnonzero(~np.isnan(self.components[: self.size]).any(axis=1))
-        self.rewards[known] += self.components[known] @ change
+        """Add `change` . components to every stored reward whose changed components are known; returns how many."""
+        changed = np.flatnonzero(change)
+        known = np.flatnonzero(~np.isnan(self.components[: self.size, changed]).any(axis=1))
+        self.rewards[known] += self.components[known][:, changed] @ change[changed]
         return len(known)
 
     def state_dict(self) -> dict[str, Any]:
@@ -164,8 +165,13 @@ class ReplayBuffer:
             raise ValueError(f"saved memory holds {n} transitions, more than capacity {self.capacity}")
         for name in self.ARRAYS:
             getattr(self, name)[:n] = np.asarray(state[name])
-        # memories saved before components were kept: unknown, so a change of reward_weights leaves them be
-        self.components[:n] = np.asarray(state["components"]) if "components" in state else np.nan
+        # memories saved before components (or the later ones, as upright) were kept: unknown, so a change of their
+        # weights leaves them be
+        saved = np.asarray(state["components"]) if "components" in state else np.zeros((n, 0))
+        if saved.ndim != 2 or saved.shape[1] > self.components.shape[1]:
+            raise ValueError(f"saved components {saved.shape} for {self.components.shape[1]} a transition")
+        self.components[:n, :saved.shape[1]] = saved
+        self.components[:n, saved.shape[1]:] = np.nan
         self.position, self.size = state["position"] % self.capacity, n
         self.rng.bit_generator.state = state["rng"]
 

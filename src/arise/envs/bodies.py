@@ -137,6 +137,15 @@ def component_names(probe: BodyProbe | None) -> tuple[str, ...]:
     return () if probe is None else probe.component_names
 
 
+UPRIGHT = "upright"  # kept beside the env's components for a body with a torso: cos(tilt) - 1
+
+
+def stored_component_names(probe: BodyProbe | None) -> tuple[str, ...]:
+    """What the replay memory keeps of each step beside its reward, so that a resume may reweigh it: the env's
+    reward components, and for a body with a torso its uprightness (upright_weight's term)."""
+    return (*component_names(probe), UPRIGHT) if probe is not None and probe.has_torso else component_names(probe)
+
+
 def metric_names(probe: BodyProbe | None) -> list[str]:
     if probe is None:
         return []
@@ -180,6 +189,12 @@ class EpisodeTracker:
         components = self.probe.components(info)
         self.component_sums += components
         return components
+
+    def stored(self, components: tuple[float, ...]) -> tuple[float, ...]:
+        """The step's components as the replay memory keeps them (stored_component_names), after step()."""
+        if self.probe is None or not self.probe.has_torso:
+            return components
+        return (*components, self.last_pose.torso_up - 1.0)
 
     def finish(self) -> dict[str, float]:
         if self.probe is None or self.start_pose is None or self.steps == 0:

@@ -11,7 +11,7 @@ import torch
 from arise import runtime
 from arise.algos import Algorithm
 from arise.config import OFF_POLICY, RunConfig
-from arise.envs.bodies import BodyProbe, component_names
+from arise.envs.bodies import BodyProbe, component_names, stored_component_names
 from arise.errors import CheckpointError, ConfigError
 from arise.replay import PrioritizedReplayBuffer, ReplayBuffer, memory_bytes
 from arise.runtime import ram_bytes
@@ -92,15 +92,24 @@ def new_memory(config: RunConfig, obs_dim: int, act_dim: int, components: int) -
 
 
 def reward_weight_changes(config: RunConfig, probe: BodyProbe | None) -> np.ndarray | None:
-    """What reward_weights add to a step's env reward per reward component (weight - 1); None when unset."""
-    if not config.reward_weights:
+    """What reward_weights and upright_weight add to a step's env reward per stored component
+    (bodies.stored_component_names: weight - 1 of each env component, then upright_weight); None when unset."""
+    if not config.reward_weights and not config.upright_weight:
         return None
     names = component_names(probe)
     if unknown := sorted(set(config.reward_weights) - set(names)):
         known = f"its components: {', '.join(names)}" if names else "it reports no reward components"
         raise ConfigError(f"reward_weights names {', '.join(unknown)}, not a reward component of {config.env} "
                           f"({known}): use those names")
-    return weights_minus_one(config.reward_weights, names)
+    if config.upright_weight and (probe is None or not probe.has_torso):
+        raise ConfigError(f"upright_weight needs a body with a torso, and {config.env} has none: set it to 0")
+    return stored_weights(config.reward_weights, config.upright_weight, probe)
+
+
+def stored_weights(weights: dict[str, float], upright_weight: float, probe: BodyProbe | None) -> np.ndarray:
+    """reward_weights and upright_weight as what each stored component adds to the env reward."""
+    changes = weights_minus_one(weights, component_names(probe))
+    return np.append(changes, upright_weight) if len(stored_component_names(probe)) > len(changes) else changes
 
 
 def weights_minus_one(weights: dict[str, float], names: tuple[str, ...]) -> np.ndarray:

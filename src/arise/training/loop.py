@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from arise.algos import make_algorithm
 from arise.config import RunConfig
-from arise.envs.bodies import EpisodeTracker, component_names
+from arise.envs.bodies import EpisodeTracker, stored_component_names
 from arise.envs.mirror import mirror_for
 from arise.envs.registry import NonFiniteGuard, resolve, space_dims
 from arise.errors import DivergedError, SimulatorError
@@ -77,7 +77,7 @@ class Trainer(RunFrame):
         self.observe = None  # observation statistics, when normalising (of mirror images too, when mirroring)
         if config.obs_normalization:
             self.observe = self.agent.observe if self.mirror is None else self._observe_with_mirror
-        self.memory = new_memory(config, self.obs_dim, self.act_dim, len(component_names(self.env.probe)))
+        self.memory = new_memory(config, self.obs_dim, self.act_dim, len(stored_component_names(self.env.probe)))
         self.env.action_space.seed(config.seed + 3)
         self._start_counters()
         self.critic_watch = CriticLossWatch(config.critic_loss_limit)
@@ -168,7 +168,7 @@ class Trainer(RunFrame):
         if self.observe is not None:
             self.observe(next_obs)
         reward = float(reward)
-        components = self.tracker.step(info)
+        components = self.tracker.stored(self.tracker.step(info))
         stored = reward if self.reward_changes is None else reward + float(self.reward_changes @ components)
         self.memory.remember(self.obs, action, stored * c.reward_multiply, next_obs, terminated, truncated,
                              state_range=c.state_range, action_range=c.action_range, components=components)

@@ -16,10 +16,10 @@ from arise.config import (
     validate,
     without_retired,
 )
-from arise.envs.bodies import component_names
+from arise.envs.bodies import stored_component_names
 from arise.errors import CheckpointError, ConfigError
 from arise.training import checkpoint, state
-from arise.training.build import new_memory, weights_minus_one
+from arise.training.build import new_memory, stored_weights
 from arise.training.state import Trainer
 
 # What a resume may change that leaves what a run learns alone, so that sweeps and seed bands ignore it too:
@@ -30,8 +30,8 @@ RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_epis
                          "resume_refill", "precision", "max_nonfinite", "critic_loss_limit", "max_hours"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
-RESUMABLE_LEARNING = {"reward_weights", "actor_learning_rate", "critic_learning_rate", "lr_decay_milestones",
-                      "lr_decay_factor", "env_process", "mirror_augmentation", "symmetry_loss"}
+RESUMABLE_LEARNING = {"reward_weights", "upright_weight", "actor_learning_rate", "critic_learning_rate",
+                      "lr_decay_milestones", "lr_decay_factor", "env_process", "mirror_augmentation", "symmetry_loss"}
 RESUMABLE_CHANGES = RESUMABLE_BOOKKEEPING | RESUMABLE_LEARNING
 DAMAGED_CHECKPOINT_FIX = "it is damaged; restore checkpoints/latest.pt from a copy, or start a new run"
 
@@ -103,12 +103,14 @@ def restore(trainer: Trainer, saved: dict[str, Any]) -> int:
             t.memory.load_state_dict(memory)
         except (KeyError, ValueError, TypeError, IndexError) as error:  # the networks are fine: go on without it
             print(f"the replay memory of {t.run_dir} does not fit this run ({checkpoint.mismatch(error)}): not used")
-            t.memory = new_memory(c, t.obs_dim, t.act_dim, len(component_names(t.env.probe)))
+            t.memory = new_memory(c, t.obs_dim, t.act_dim, len(stored_component_names(t.env.probe)))
             memory = None  # none of a half-loaded one
     if memory is not None:  # the same critics on the same memory: their recent losses still hold
         t.critic_watch.losses.extend(progress.get("critic_losses", []))
-        if (c.reward_weights or {}) != (saved_weights := saved["config"].get("reward_weights") or {}):
-            _reweigh_memory(t, saved_weights)
+        saved_weights = saved["config"].get("reward_weights") or {}
+        saved_upright = float(saved["config"].get("upright_weight") or 0.0)
+        if (c.reward_weights or {}) != saved_weights or c.upright_weight != saved_upright:
+            _reweigh_memory(t, saved_weights, saved_upright)
     t.evaluator.rescore_best()
     if memory is None:  # a checkpoint without its memory: gather transitions with the policy before updating
         t.min_memory = max(c.batch_size, c.warm_up, min(c.resume_refill, c.buffer_size))
@@ -117,13 +119,14 @@ def restore(trainer: Trainer, saved: dict[str, Any]) -> int:
     return int(saved["epoch"])
 
 
-def _reweigh_memory(trainer: Trainer, saved_weights: dict[str, float]) -> None:
-    """A resume that changes reward_weights: the stored rewards take the new weights too, not only those
-    stored from now on (else a 1M memory would mix the two for 1M steps)."""
+def _reweigh_memory(trainer: Trainer, saved_weights: dict[str, float], saved_upright: float) -> None:
+    """A resume that changes reward_weights or upright_weight: the stored rewards take the new weights too, not only
+    those stored from now on (else a 1M memory would mix the two for 1M steps)."""
     t = trainer
-    names = component_names(t.tracker.probe)
-    change = weights_minus_one(t.config.reward_weights or {}, names) - weights_minus_one(saved_weights, names)
+    probe = t.tracker.probe
+    change = (stored_weights(t.config.reward_weights or {}, t.config.upright_weight, probe)
+              - stored_weights(saved_weights, saved_upright, probe))
     reweighed = t.memory.reweigh(t.config.reward_multiply * change)
     unknown = len(t.memory) - reweighed
-    kept = f"; {unknown} saved before the memory kept reward components keep the old weights" if unknown else ""
-    print(f"reward_weights changed: the replay memory's {reweighed} stored rewards take the new weights{kept}")
+    kept = f"; {unknown} saved before the memory kept them keep the old weights" if unknown else ""
+    print(f"reward weights changed: the replay memory's {reweighed} stored rewards take the new weights{kept}")

@@ -16,7 +16,8 @@ Cases: ddpg-report (Table 1 on `humanoid`; SB3 has no batch norm and one learnin
 are plain), td3 and sac (their presets on `humanoid-mujoco`), and ddpg-report-bf16 / td3-bf16 / sac-bf16 (the
 same with arise's `precision: bf16`; SB3 stays float32; skipped on a CPU without bfloat16 matrix units), sac-pybullet
 (the SAC preset of the report's body, `humanoid`), sac-pybullet-symmetric (the same with half of each batch
-mirrored and the symmetry loss at 4, as the mirrored long runs train it: what the two levers cost a step); each
+mirrored and the symmetry loss at 4, as the mirrored long runs train it: what the two levers cost a step), crossq
+(its preset on `humanoid-mujoco`, against sb3-contrib's CrossQ with the same sizes); each
 with `-env-process` appended is the same with arise's `env_process: true` (the env steps in a child process
 on the other core while the update runs, and with DDPG computes its targets first; SB3's loop has no such mode).
 SB3 runs once per preset: a case's arise-only overrides leave its run as it is, so twins share its figure.
@@ -46,7 +47,8 @@ CASES = {"ddpg-report": ("ddpg/report", []), "ddpg-report-bf16": ("ddpg/report",
          "td3": ("td3/humanoid-mujoco", []),
          "sac": ("sac/humanoid-mujoco", []), "td3-bf16": ("td3/humanoid-mujoco", ["precision=bf16"]),
          "sac-bf16": ("sac/humanoid-mujoco", ["precision=bf16"]), "sac-pybullet": ("sac/humanoid", []),
-         "sac-pybullet-symmetric": ("sac/humanoid", ["mirror_augmentation=true", "symmetry_loss=4"])}
+         "sac-pybullet-symmetric": ("sac/humanoid", ["mirror_augmentation=true", "symmetry_loss=4"]),
+         "crossq": ("crossq/humanoid-mujoco", [])}
 # the same with the env stepped in its own process beside the update (env_process; two cores, one torch thread)
 CASES |= {f"{case}-env-process": (preset, [*overrides, "env_process=true"])
           for case, (preset, overrides) in list(CASES.items())}
@@ -189,6 +191,12 @@ def sb3_sps(case: str, config: RunConfig) -> float:
         model = TD3("MlpPolicy", env, learning_rate=config.critic_learning_rate, policy_delay=config.policy_delay,
                     target_policy_noise=config.target_noise, target_noise_clip=config.target_noise_clip,
                     action_noise=NormalActionNoise(np.zeros(act_dim), std * np.ones(act_dim)), **common)
+    elif case.startswith("crossq"):
+        from sb3_contrib import CrossQ
+
+        common.pop("tau")  # no target networks
+        model = CrossQ("MlpPolicy", env, learning_rate=config.critic_learning_rate, policy_delay=config.policy_delay,
+                       **common)
     else:
         model = SAC("MlpPolicy", env, learning_rate=config.critic_learning_rate, ent_coef="auto", **common)
     model.learn(2 * config.steps, callback=Clock())

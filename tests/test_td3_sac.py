@@ -4,6 +4,7 @@ import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 from arise import runtime
+from arise.algos.crossq import CrossQ
 from arise.algos.ddpg import DDPG
 from arise.algos.sac import SAC
 from arise.algos.td3 import TD3
@@ -128,12 +129,12 @@ def test_n_step_discounts_replace_gamma_in_the_target(algorithm: str) -> None:
     assert n_step[0] == rewards[0] and n_step[6] == rewards[6]  # a fall, and a zero discount
 
 
-@pytest.mark.parametrize("algorithm", ["ddpg", "td3", "sac"])
+@pytest.mark.parametrize("algorithm", ["ddpg", "td3", "sac", "crossq"])
 def test_updates_read_the_discounts_of_n_step_batches(algorithm: str) -> None:
     config = validate({"algorithm": algorithm, **SMALL, "actor_batch_norm": False, "critic_batch_norm": False})
 
     def critic_after(batch) -> torch.Tensor:
-        agent = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[algorithm](config, OBS, ACT, seed=0)
+        agent = {"ddpg": DDPG, "td3": TD3, "sac": SAC, "crossq": CrossQ}[algorithm](config, OBS, ACT, seed=0)
         torch.manual_seed(0)
         agent.update(batch)
         return agent.critic.flat_parameters

@@ -27,9 +27,10 @@ from arise.errors import ConfigError
 
 PRESET_PACKAGE = "arise.presets"
 DEFAULT_PRESET = "ddpg/pendulum"
-OFF_POLICY = ("ddpg", "td3", "sac")  # learn from a replay memory, one env step at a time
+OFF_POLICY = ("ddpg", "td3", "sac", "crossq")  # learn from a replay memory, one env step at a time
 ON_POLICY = ("ppo", "trpo")  # learn from rollouts of the current policy over vector envs
 ALGORITHMS = OFF_POLICY + ON_POLICY
+ALGORITHM_NAMES = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC", "crossq": "CrossQ", "ppo": "PPO", "trpo": "TRPO"}
 
 
 _UNSET: Any = object()
@@ -113,8 +114,8 @@ class Table1Keys(Group):
                                    "they are stored (logged rewards stay raw).")
     sigma: float = Field(0.2, ge=0, description="Noise scale: OU sigma, or Gaussian std.",
                          json_schema_extra=only("ddpg", "td3"))
-    tau: float = Field(0.001, gt=0, le=1, description="Soft target update rate.",
-                       json_schema_extra=only(*OFF_POLICY))
+    tau: float = Field(0.001, gt=0, le=1, description="Soft target update rate (CrossQ has no target networks).",
+                       json_schema_extra=only("ddpg", "td3", "sac"))
     theta: float = Field(0.15, ge=0, description="OU mean reversion rate.", json_schema_extra=only("ddpg"))
 
     @field_validator("actor_layers", "critic_layers")
@@ -133,9 +134,9 @@ class RunKeys(Group):
     description: str = Field("", description="Free text: where a preset's values come from.")
     env: str = Field("humanoid", description="Short name (see `arise envs`) or any Gymnasium id.")
     seed: int = Field(0, ge=0, lt=2**32, description="Seeds every random source of the run.")
-    algorithm: Literal["ddpg", "td3", "sac", "ppo", "trpo"] = Field(
-        "ddpg", description="Learning algorithm: DDPG, TD3 and SAC learn off-policy from a replay memory, PPO and "
-        "TRPO on-policy from rollouts over vector envs.")
+    algorithm: Literal["ddpg", "td3", "sac", "crossq", "ppo", "trpo"] = Field(
+        "ddpg", description="Learning algorithm: DDPG, TD3, SAC and CrossQ learn off-policy from a replay memory, "
+        "PPO and TRPO on-policy from rollouts over vector envs.")
     max_hours: float = Field(0.0, ge=0, allow_inf_nan=False, description="A wall-clock budget for training, in "
                              "hours (time/elapsed_s, resumes included): the run ends with the first epoch past it, "
                              "evaluated and checkpointed as a last epoch is; 0: epochs alone decide. For comparing "
@@ -228,7 +229,8 @@ class TD3Keys(Group):
     TITLE = "TD3"
     READ_BY = ("td3",)
 
-    policy_delay: int = Field(2, ge=1, description="Critic updates per actor and target update.")
+    policy_delay: int = Field(2, ge=1, description="Critic updates per actor (and TD3's target) update.",
+                              json_schema_extra=only("td3", "crossq"))
     target_noise: float = Field(0.2, ge=0, description="Std of the target policy smoothing noise.")
     target_noise_clip: float = Field(0.5, ge=0, description="The smoothing noise is clipped to +-this.")
 
@@ -237,7 +239,7 @@ class SACKeys(Group):
     """Haarnoja et al. 2018 (SAC: algorithms and applications): the entropy temperature, learnt."""
 
     TITLE = "SAC"
-    READ_BY = ("sac",)
+    READ_BY = ("sac", "crossq")
 
     initial_alpha: float = Field(1.0, gt=0, description="Initial entropy temperature.")
     alpha_learning_rate: float = Field(3e-4, gt=0, le=1, description="Adam step size of log alpha.")
@@ -477,6 +479,9 @@ class RunConfig(RuntimeKeys, EvaluationKeys, BodyKeys, TRPOKeys, PPOKeys, OnPoli
         if not self.train and not self.load_weights:
             raise ValueError("train is false but load_weights is false: there is nothing to "
                              "evaluate; set load_weights and weights_path")
+        if self.low_precision and self.algorithm == "crossq":
+            raise ValueError("precision bf16 runs the hand-derived updates, and CrossQ has none yet; set precision "
+                             "fp32 (or auto)")
         if self.low_precision and self.algorithm == "ddpg" and self.dropout > 0:
             raise ValueError("precision bf16 runs DDPG's hand-derived update, which has no dropout; set dropout 0 "
                              "or precision fp32")

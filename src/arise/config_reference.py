@@ -21,7 +21,7 @@ from arise import config as cfg
 
 REFERENCE_COMMAND = "python -m arise.config_reference > docs/config.md"
 _BOUNDS = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<", "min_length": "length >="}
-_NAMES = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC", "ppo": "PPO", "trpo": "TRPO"}
+
 WIDTH = 118  # headings wrap; a key stays on one line, for grep
 
 
@@ -46,12 +46,12 @@ def readers(algorithms: tuple[str, ...]) -> str:
     """'every algorithm', 'DDPG, TD3 and SAC only', 'SAC only'."""
     if set(algorithms) == set(cfg.ALGORITHMS):
         return "every algorithm"
-    *rest, last = (_NAMES[a] for a in algorithms)
+    *rest, last = (cfg.ALGORITHM_NAMES[a] for a in algorithms)
     return (f"{', '.join(rest)} and {last}" if rest else last) + " only"
 
 
 def _short_readers(algorithms: tuple[str, ...]) -> str:
-    return "all" if set(algorithms) == set(cfg.ALGORITHMS) else ", ".join(_NAMES[a] for a in algorithms)
+    return "all" if set(algorithms) == set(cfg.ALGORITHMS) else ", ".join(cfg.ALGORITHM_NAMES[a] for a in algorithms)
 
 
 def _summary(group: type[cfg.Group]) -> str:
@@ -66,7 +66,7 @@ def _group_heading(group: type[cfg.Group]) -> str:
 def effective(config: cfg.RunConfig, source: str, from_set: set[str] | frozenset[str] = frozenset()) -> str:
     """Every key of `config` with its value, grouped, each with its type and range, its schema default and meaning;
     '*' marks a value other than the default, and a key its algorithm does not read says so (`--help-config`)."""
-    algorithm = _NAMES[config.algorithm]
+    algorithm = cfg.ALGORITHM_NAMES[config.algorithm]
     lines = [textwrap.fill(f"The config of {source}, as `arise train` runs it: every key by group, with its value, "
                            "type and range, and meaning; * marks a value other than the schema default. "
                            f"{algorithm} reads every key not marked otherwise. Change one with --set KEY=VALUE; "

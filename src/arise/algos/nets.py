@@ -37,6 +37,52 @@ def mlp(in_size: int, hidden: list[int], batch_norm: bool = False, dropout: floa
     return nn.Sequential(*layers)
 
 
+class BatchRenorm(nn.Module):
+    """Batch renormalisation (Ioffe 2017), CrossQ's normaliser (Bhatt et al. 2024), with the constants of their
+    code (sbx; sb3-contrib's port): momentum 0.01, eps 1e-3, r clipped to [1/3, 3], d to [-5, 5]. In training mode
+    it normalises by the batch's statistics, after warm_up forward passes corrected towards the running ones,
+        x^ = (x - mu_B) / sigma_B * r + d,   r = sigma_B / sigma,   d = (mu_B - mu) / sigma   (r, d held constant)
+    and moves the running statistics; in eval mode it normalises by the running statistics alone."""
+
+    MOMENTUM, EPS, R_MAX, D_MAX = 0.01, 1e-3, 3.0, 5.0
+
+    def __init__(self, features: int, warm_up: int = 100_000) -> None:
+        super().__init__()
+        self.warm_up = warm_up
+        self.scale = nn.Parameter(torch.ones(features))
+        self.shift = nn.Parameter(torch.zeros(features))
+        self.register_buffer("running_mean", torch.zeros(features))
+        self.register_buffer("running_var", torch.ones(features))
+        self.register_buffer("passes", torch.zeros((), dtype=torch.long))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return (x - self.running_mean) / (self.running_var + self.EPS).sqrt() * self.scale + self.shift
+        mean, var = x.mean(0), x.var(0)
+        std = (var + self.EPS).sqrt()
+        normalised = (x - mean) / std
+        if self.passes > self.warm_up:
+            running_std = (self.running_var + self.EPS).sqrt()
+            r = (std / running_std).detach().clamp(1 / self.R_MAX, self.R_MAX)
+            d = ((mean - self.running_mean) / running_std).detach().clamp(-self.D_MAX, self.D_MAX)
+            normalised = normalised * r + d
+        with torch.no_grad():
+            self.running_mean.lerp_(mean, self.MOMENTUM)
+            self.running_var.lerp_(var, self.MOMENTUM)
+            self.passes += 1
+        return normalised * self.scale + self.shift
+
+
+def renorm_mlp(in_size: int, hidden: list[int]) -> nn.Sequential:
+    """CrossQ's hidden layers: batch renormalisation before every linear layer, the input's and the output
+    layer's included (the last BatchRenorm here feeds the caller's output layer)."""
+    layers: list[nn.Module] = []
+    for size in hidden:
+        layers += [BatchRenorm(in_size), nn.Linear(in_size, size), nn.ReLU()]
+        in_size = size
+    return nn.Sequential(*layers, BatchRenorm(in_size))
+
+
 def fan_in_init(module: nn.Module, generator: torch.Generator | None) -> None:
     """Hidden layers: U(-1/sqrt(f), 1/sqrt(f)) with f the layer's fan-in (the paper's choice)."""
     for layer in module.modules():
@@ -109,9 +155,10 @@ class LateActionCritic(nn.Module):
 class QCritic(nn.Module):
     """Q(s, a) with state and action concatenated at the input (TD3's and SAC's critic)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None,
+                 renorm: bool = False) -> None:
         super().__init__()
-        self.body = mlp(obs_dim + act_dim, hidden)
+        self.body = (renorm_mlp if renorm else mlp)(obs_dim + act_dim, hidden)
         self.out = nn.Linear(hidden[-1], 1)
         fan_in_init(self, generator)
 
@@ -124,10 +171,11 @@ class TwinQCritic(nn.Module):
     """Two independent Q networks (clipped double Q, Fujimoto et al. 2018), one module so that one
     flat optimiser steps both."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None,
+                 renorm: bool = False) -> None:
         super().__init__()
-        self.q1 = QCritic(obs_dim, act_dim, hidden, generator)
-        self.q2 = QCritic(obs_dim, act_dim, hidden, generator)
+        self.q1 = QCritic(obs_dim, act_dim, hidden, generator, renorm)
+        self.q2 = QCritic(obs_dim, act_dim, hidden, generator, renorm)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.q1(obs, action), self.q2(obs, action)
@@ -147,9 +195,10 @@ class SquashedGaussianActor(nn.Module):
 
     log_std_bounds = (LOG_STD_MIN, LOG_STD_MAX)
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], generator: torch.Generator | None = None,
+                 renorm: bool = False) -> None:
         super().__init__()
-        self.body = mlp(obs_dim, hidden)
+        self.body = (renorm_mlp if renorm else mlp)(obs_dim, hidden)
         self.mean = nn.Linear(hidden[-1], act_dim)
         self.log_std = nn.Linear(hidden[-1], act_dim)
         fan_in_init(self, generator)

@@ -169,7 +169,8 @@ def polyak_update(source: nn.Module, target: nn.Module, tau: float) -> None:
             target_buffer.copy_(source_buffer)
 
 
-def flat_adam(net: nn.Module, lr: float, weight_decay: float = 0.0) -> FlatAdam:
+def flat_adam(net: nn.Module, lr: float, weight_decay: float = 0.0,
+              betas: tuple[float, float] = (0.9, 0.999)) -> FlatAdam:
     """Flatten `net`'s parameters and return a FlatAdam over them; weight decay, when given, applies to
     the weight matrices of its linear layers only, not to biases or batch-norm scales and shifts
     (decaying a batch-norm scale shrinks its layer; OpenAI Baselines' DDPG keeps the term off biases, and
@@ -181,8 +182,8 @@ def flat_adam(net: nn.Module, lr: float, weight_decay: float = 0.0) -> FlatAdam:
         for layer in (m for m in net.modules() if isinstance(m, nn.Linear)):
             offset = net.flat_offsets[id(layer.weight)]
             decayed[offset:offset + layer.weight.numel()] = 1.0
-    return FlatAdam(net.flat_params, flat, lr=lr, weight_decay=weight_decay, canonical=canonical_positions(net),
-                    decayed=decayed)
+    return FlatAdam(net.flat_params, flat, lr=lr, weight_decay=weight_decay, betas=betas,
+                    canonical=canonical_positions(net), decayed=decayed)
 
 def target_copy(net: nn.Module) -> nn.Module:
     """A frozen copy for soft updates: no gradients, eval mode (batch norm on running statistics),

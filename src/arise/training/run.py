@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from arise.config import ON_POLICY, READ_ONLY_BY, RunConfig, ignored_keys, is_whole_number, validate
+from arise.config import ALGORITHM_NAMES, ON_POLICY, READ_ONLY_BY, RunConfig, ignored_keys, is_whole_number, validate
 from arise.errors import ConfigError
 from arise.training import runlock
 from arise.training.build import resolve_precision
@@ -33,9 +33,9 @@ def train(config: RunConfig, runs_root: str | Path = Path("runs"), name: str | N
         with runlock.training(run_dir):
             refuse_if_used(run_dir)  # again, locked: another process may have begun there meanwhile
             if ignored:
-                settings = ", ".join(f"{key} (a {'/'.join(a.upper() for a in READ_ONLY_BY[key])} setting)"
+                settings = ", ".join(f"{key} (a {'/'.join(ALGORITHM_NAMES[a] for a in READ_ONLY_BY[key])} setting)"
                                      for key in ignored)
-                print(f"note: {config.algorithm.upper()} does not read {settings}; remove "
+                print(f"note: {ALGORITHM_NAMES[config.algorithm]} does not read {settings}; remove "
                       f"{'them' if len(ignored) > 1 else 'it'} from the config")
             if config.weights_path and not config.load_weights:  # kept in params.json while training from scratch
                 print(f"note: weights_path '{config.weights_path}' is not loaded because load_weights is false; "

@@ -11,7 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from arise.algos import Algorithm
-from arise.config import RunConfig, dump
+from arise.config import ALGORITHM_NAMES, RunConfig, dump
 from arise.envs.bodies import BodyProbe, metric_names
 from arise.errors import ConfigError
 from arise.training import runlock
@@ -102,7 +102,7 @@ def write_final_outputs(config: RunConfig, run_dir: Path, agent: Algorithm, step
     if config.plot in ("matplotlib", "all") and curves:
         from arise.training.plots import learning_curve, weight_histograms
 
-        title = f"{config.algorithm.upper()} on {config.env}"
+        title = f"{ALGORITHM_NAMES[config.algorithm]} on {config.env}"
         learning_curve(run_dir / METRICS, run_dir / "plots" / "learning_curve.png", title)
         weight_histograms(network_tensors(agent), run_dir / "plots" / "weights.png",
                           f"{title}: weights and biases after {step} steps")

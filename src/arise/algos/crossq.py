@@ -1,0 +1,145 @@
+"""CrossQ (Bhatt, Palenicek et al. 2024, "CrossQ: Batch Normalization in Deep Reinforcement Learning for Greater
+Sample Efficiency and Simplicity"): SAC without target networks, with batch renormalisation in both nets.
+
+Per update, with a batch (s, a, r, s', terminated), alpha = exp(log_alpha) and a' ~ pi(.|s') (the actor's
+normalisers on their running statistics):
+    [Q(s, a); Q(s', a')] = Q([s; s'], [a; a'])          one pass over the joined batch, normalisers in training mode,
+                                                       so that their batch statistics are those of both halves
+    y   = r + gamma * (1 - terminated) * (min(Q1, Q2)(s', a') - alpha * log pi(a'|s'))    held constant
+    L_Q = mean (y - Q1(s, a))^2 + mean (y - Q2(s, a))^2                                  SAC's eq. 5
+and every policy_delay-th update (the paper's 3), with the critics' normalisers on their running statistics,
+    a~ ~ pi(.|s),  L_pi = mean (alpha * log pi(a~|s) - min(Q1, Q2)(s, a~)),  L_alpha as SAC's eq. 18.
+The joined pass is the point: without target networks, s' and a' reach the critics' normalisers as often as s and
+a, so neither half is out of their distribution (the paper's section 4). Adam runs with beta1 0.5 as the paper's
+(Table 4); its learning rates, widths and policy_delay come from the config (presets: crossq/<body>).
+Acting runs the actor with its normalisers on their running statistics. The updates run in plain autograd (no
+hand-derived backend yet; `precision: bf16` is refused, `auto` takes fp32).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from arise.algos.losses import bootstrapped_target, twin_critic_loss
+from arise.algos.nets import SquashedGaussianActor, TwinQCritic, load_state_dicts, no_weight_grads, state_dicts
+from arise.algos.noise import schedule_learning_rates, schedule_metrics
+from arise.algos.sac import actor_loss, alpha_loss
+from arise.config import RunConfig
+from arise.fast.flat import FlatAdam, flat_adam
+from arise.replay import Batch, as_tensors
+
+if TYPE_CHECKING:
+    from arise.fast.env_process import EnvProcess
+
+ADAM_BETAS = (0.5, 0.999)  # the paper's Table 4, for every network and alpha
+PARTS = ("actor", "critic", "actor_optimizer", "critic_optimizer", "alpha_optimizer")
+
+
+@contextlib.contextmanager
+def running_statistics(*nets: nn.Module) -> Iterator[None]:
+    """The nets' normalisers on their running statistics (eval mode) meanwhile, then back in training mode."""
+    for net in nets:
+        net.eval()
+    try:
+        yield
+    finally:
+        for net in nets:
+            net.train()
+
+
+class CrossQ:
+    def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
+        self.config = config
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.td_errors: np.ndarray | None = None  # of the last update's batch, for prioritised replay
+        self.device = torch.device(config.torch_device)
+        init = torch.Generator().manual_seed(seed)
+        self.actor = SquashedGaussianActor(obs_dim, act_dim, config.actor_layers, init, renorm=True).to(self.device)
+        self.critic = TwinQCritic(obs_dim, act_dim, config.critic_layers, init, renorm=True).to(self.device)
+        self.actor_optimizer = flat_adam(self.actor, config.actor_learning_rate, betas=ADAM_BETAS)
+        self.critic_optimizer = flat_adam(self.critic, config.critic_learning_rate, config.critic_weight_decay,
+                                          betas=ADAM_BETAS)
+        self.log_alpha = torch.tensor([math.log(config.initial_alpha)], device=self.device, requires_grad=True)
+        self.alpha_optimizer = FlatAdam([self.log_alpha], self.log_alpha, lr=config.alpha_learning_rate,
+                                        betas=ADAM_BETAS)
+        self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
+        self.updates = 0
+        self.last_actor_stats: dict[str, float] = {}  # of the last actor step (none before the first)
+        self.begin_epoch(0)
+
+    def begin_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+        schedule_learning_rates(epoch, self.config, self.actor_optimizer, self.critic_optimizer)
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        state = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+        with running_statistics(self.actor):
+            action = self.actor.sample(state)[0] if explore else self.actor.deterministic(state)
+        return action[0].cpu().numpy()
+
+    def reset_noise(self) -> None:
+        pass  # exploration is the policy's own sampling
+
+    def observe(self, obs: np.ndarray) -> None:
+        pass  # no observation statistics (obs_normalization wraps the agent in NormalizedObservations)
+
+    def schedule(self) -> dict[str, float]:
+        return schedule_metrics(float("nan"), self.actor_optimizer, self.critic_optimizer)  # no noise process
+
+    def offload(self, worker: EnvProcess) -> None:
+        pass  # no target networks to compute elsewhere
+
+    def prefetch(self, batch: Batch) -> None:
+        pass
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One step of L_Q on the joined pass; every policy_delay-th update, one of L_pi and L_alpha."""
+        obs, actions, rewards, next_obs, terminated, weights, discounts = as_tensors(batch, self.device)
+        alpha, size = self.alpha, len(obs)
+        with torch.no_grad(), running_statistics(self.actor):
+            next_action, next_log_prob = self.actor.sample(next_obs)
+        q_both = torch.stack(self.critic(torch.cat([obs, next_obs]), torch.cat([actions, next_action])))
+        q, next_q = q_both[:, :size], q_both[:, size:].detach()
+        target = bootstrapped_target(rewards, self.config.gamma if discounts is None else discounts, terminated,
+                                     next_q.amin(0) - alpha * next_log_prob)
+        critic_loss = twin_critic_loss(q, target, weights)
+        self.critic_optimizer.step(critic_loss)
+        self.td_errors = (q[0] - target).abs().detach().numpy(force=True)
+
+        self.updates += 1
+        if self.updates % self.config.policy_delay == 0:
+            self.last_actor_stats = self._actor_step(obs, alpha)
+        stats = {"critic_loss": critic_loss.detach(), "q_mean": q[0].detach().mean(), "alpha": self.alpha[0]}
+        return {**dict(zip(stats, torch.stack(list(stats.values())).tolist(), strict=True)), **self.last_actor_stats}
+
+    def _actor_step(self, obs: torch.Tensor, alpha: torch.Tensor) -> dict[str, float]:
+        """One Adam step on L_pi with the critics fixed (their normalisers on running statistics), then on L_alpha."""
+        action, log_prob = self.actor.sample(obs)
+        with no_weight_grads(self.critic), running_statistics(self.critic):
+            loss = actor_loss(log_prob, torch.stack(self.critic(obs, action)), alpha)
+            self.actor_optimizer.step(loss)
+        self.alpha_optimizer.step(alpha_loss(self.log_alpha, log_prob, self.target_entropy))
+        return {"actor_loss": float(loss.detach()), "entropy": float(-log_prob.detach().mean())}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**state_dicts(self, PARTS), "log_alpha": self.log_alpha.detach().clone(), "epoch": self.epoch,
+                "updates": self.updates, "last_actor_stats": dict(self.last_actor_stats)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        load_state_dicts(self, state, PARTS)
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.updates, self.last_actor_stats = int(state["updates"]), dict(state["last_actor_stats"])
+        self.begin_epoch(state["epoch"])

@@ -1,0 +1,103 @@
+"""CrossQ: batch renormalisation as Ioffe 2017 writes it, the joined pass, delayed actor steps, exact resume, and
+learning Pendulum."""
+
+import numpy as np
+import pytest
+import torch
+
+from arise.algos.crossq import CrossQ
+from arise.algos.nets import BatchRenorm
+from arise.config import load, validate
+from arise.errors import ConfigError
+from arise.replay import Batch
+from arise.training.logs import read_csv
+from arise.training.run import resume, train
+
+OBS, ACT = 3, 1
+SMALL = {"algorithm": "crossq", "actor_layers": [16, 16], "critic_layers": [16, 16], "batch_size": 8,
+         "policy_delay": 2, "actor_batch_norm": False, "critic_batch_norm": False}
+
+
+def random_batch(size: int, seed: int) -> Batch:
+    rng = np.random.default_rng(seed)
+    f32 = np.float32
+    return Batch(rng.normal(size=(size, OBS)).astype(f32), rng.uniform(-1, 1, (size, ACT)).astype(f32),
+                 rng.normal(size=size).astype(f32), rng.normal(size=(size, OBS)).astype(f32) + 3.0,
+                 np.zeros(size, f32), np.zeros(size, f32))
+
+
+def test_batch_renorm_is_batch_norm_in_its_warm_up_then_corrects_towards_the_running_statistics() -> None:
+    torch.manual_seed(0)
+    layer = BatchRenorm(4, warm_up=1)
+    x = torch.randn(32, 4) * 3 + 30
+    mean, var = x.mean(0), x.var(0)
+    torch.testing.assert_close(layer(x), (x - mean) / (var + 1e-3).sqrt())  # warm-up: the batch's statistics
+    torch.testing.assert_close(layer.running_mean, 0.01 * mean)
+    torch.testing.assert_close(layer.running_var, 0.99 + 0.01 * var)
+    layer(x)  # the second pass, still within warm_up (passes > warm_up corrects)
+    running_mean, running_std = layer.running_mean.clone(), (layer.running_var + 1e-3).sqrt()
+    y = x.clone().requires_grad_(True)
+    out = layer(y)
+    std = (var + 1e-3).sqrt()
+    r, d = (std / running_std).clamp(1 / 3, 3), ((mean - running_mean) / running_std).clamp(-5, 5)
+    torch.testing.assert_close(out, (x - mean) / std * r + d)
+    assert float(d.abs().max()) == 5.0  # the batch far from the running mean: d held at its bound
+    out.sum().backward()  # r and d are constants: the gradient is batch norm's own, scaled by r
+    assert torch.isfinite(y.grad).all()
+    layer.eval()
+    torch.testing.assert_close(layer(x), (x - layer.running_mean) / (layer.running_var + 1e-3).sqrt())
+
+
+def test_the_critics_normalise_the_joined_batch_of_now_and_next() -> None:
+    agent = CrossQ(validate(SMALL), OBS, ACT, seed=0)
+    batch = random_batch(8, 1)  # next states 3 higher than the states
+    agent.update(batch)
+    first = agent.critic.q1.body[0]  # the BatchRenorm on the critic's input [s, a]
+    joined = np.concatenate([batch.obs, batch.next_obs]).mean(0)
+    np.testing.assert_allclose(first.running_mean[:OBS].numpy(), 0.01 * joined, rtol=1e-5)
+
+
+def test_the_actor_steps_every_policy_delay_updates_and_acting_moves_no_statistics() -> None:
+    agent = CrossQ(validate(SMALL), OBS, ACT, seed=0)
+    actor = agent.actor.flat_parameters.clone()
+    first = agent.update(random_batch(8, 2))
+    assert torch.equal(agent.actor.flat_parameters, actor) and "actor_loss" not in first
+    second = agent.update(random_batch(8, 3))
+    assert not torch.equal(agent.actor.flat_parameters, actor) and np.isfinite(second["actor_loss"])
+    statistics = [b.clone() for b in agent.actor.buffers()]
+    action = agent.act(np.ones(OBS, np.float32), explore=False)
+    assert np.array_equal(action, agent.act(np.ones(OBS, np.float32), explore=False)) and abs(action[0]) < 1
+    assert all(torch.equal(a, b) for a, b in zip(statistics, agent.actor.buffers(), strict=True))
+    assert agent.actor.training and agent.critic.training  # back in training mode after acting
+
+
+def test_a_resumed_crossq_run_equals_an_uninterrupted_one(tmp_path) -> None:
+    values = {**SMALL, "env": "pendulum", "steps": 100, "warm_up": 150, "random_warm_up": True, "batch_size": 32,
+              "policy_delay": 3, "eval_interval": 2, "eval_episodes": 1, "plot": "none", "seed": 4,
+              "save_buffer": True}
+    train(validate({**values, "epochs": 5, "checkpoint_interval": 5}), tmp_path, "whole")
+    train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
+    resume(tmp_path / "split", ["epochs=5"])
+    whole, split = (read_csv(tmp_path / name / "metrics.csv") for name in ("whole", "split"))
+    for key in ("rollout/epoch_reward", "train/critic_loss", "train/actor_loss", "train/alpha"):
+        np.testing.assert_array_equal(split[key], whole[key], err_msg=key)
+    evaluated = ~np.isnan(whole["eval/mean_return"])  # the split run's epoch 3 evaluated too, as its last
+    np.testing.assert_array_equal(np.array(split["eval/mean_return"])[evaluated],
+                                  np.array(whole["eval/mean_return"])[evaluated])
+
+
+def test_crossq_has_no_bf16_update_and_auto_takes_fp32() -> None:
+    with pytest.raises(ConfigError, match="CrossQ has none yet; set precision fp32"):
+        validate({**SMALL, "precision": "bf16"})
+    from arise.training.build import resolve_precision
+
+    assert resolve_precision(validate({**SMALL, "precision": "auto"})).precision == "fp32"
+
+
+@pytest.mark.slow
+def test_crossq_solves_pendulum_within_5k_steps(tmp_path) -> None:
+    config = load("crossq/pendulum", ["plot=none", "seed=0", "epochs=25"])
+    result = train(config, tmp_path, "crossq")
+    solved_at = next((step for step, e in result.evaluations if e.mean >= -200.0), None)
+    assert solved_at is not None and solved_at <= 5_000, [round(e.mean) for _, e in result.evaluations]
+    assert result.evaluations[-1][1].mean >= -200.0

@@ -21,7 +21,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Iterator
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
@@ -29,14 +29,11 @@ from torch import nn
 
 from arise.algos.losses import bootstrapped_target, twin_critic_loss
 from arise.algos.nets import SquashedGaussianActor, TwinQCritic, load_state_dicts, no_weight_grads, state_dicts
-from arise.algos.noise import schedule_learning_rates, schedule_metrics
-from arise.algos.sac import actor_loss, alpha_loss
+from arise.algos.noise import schedule_learning_rates
+from arise.algos.sac import EntropyRegularised, actor_loss, alpha_loss
 from arise.config import RunConfig
 from arise.fast.flat import FlatAdam, flat_adam
 from arise.replay import Batch, as_tensors
-
-if TYPE_CHECKING:
-    from arise.fast.env_process import EnvProcess
 
 ADAM_BETAS = (0.5, 0.999)  # the paper's Table 4, for every network and alpha
 PARTS = ("actor", "critic", "actor_optimizer", "critic_optimizer", "alpha_optimizer")
@@ -54,7 +51,7 @@ def running_statistics(*nets: nn.Module) -> Iterator[None]:
             net.train()
 
 
-class CrossQ:
+class CrossQ(EntropyRegularised):
     def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
         self.config = config
         self.obs_dim, self.act_dim = obs_dim, act_dim
@@ -84,25 +81,6 @@ class CrossQ:
         with running_statistics(self.actor):
             action = self.actor.sample(state)[0] if explore else self.actor.deterministic(state)
         return action[0].cpu().numpy()
-
-    def reset_noise(self) -> None:
-        pass  # exploration is the policy's own sampling
-
-    def observe(self, obs: np.ndarray) -> None:
-        pass  # no observation statistics (obs_normalization wraps the agent in NormalizedObservations)
-
-    def schedule(self) -> dict[str, float]:
-        return schedule_metrics(float("nan"), self.actor_optimizer, self.critic_optimizer)  # no noise process
-
-    def offload(self, worker: EnvProcess) -> None:
-        pass  # no target networks to compute elsewhere
-
-    def prefetch(self, batch: Batch) -> None:
-        pass
-
-    @property
-    def alpha(self) -> torch.Tensor:
-        return self.log_alpha.detach().exp()
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One step of L_Q on the joined pass; every policy_delay-th update, one of L_pi and L_alpha."""

@@ -67,7 +67,35 @@ def asymmetry(actor: SquashedGaussianActor, obs: torch.Tensor, mirror: Mirror) -
     return (actor(obs)[0] - mirror_actions(actor(mirror_obs(obs))[0])).square().sum(1).mean()
 
 
-class SAC:
+class EntropyRegularised:
+    """What SAC and CrossQ share around their updates: no noise process, no observation statistics of their own, no
+    work for the env's child process, and the temperature alpha = exp(log_alpha)."""
+
+    actor_optimizer: FlatAdam
+    critic_optimizer: FlatAdam
+    log_alpha: torch.Tensor
+
+    def reset_noise(self) -> None:
+        pass  # exploration is the policy's own sampling
+
+    def observe(self, obs: np.ndarray) -> None:
+        pass  # no observation statistics (obs_normalization wraps the agent in NormalizedObservations)
+
+    def schedule(self) -> dict[str, float]:
+        return schedule_metrics(float("nan"), self.actor_optimizer, self.critic_optimizer)  # no noise process
+
+    def offload(self, worker: EnvProcess) -> None:
+        pass  # the targets sample the policy being updated, from this process's generator
+
+    def prefetch(self, batch: Batch) -> None:
+        pass
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+
+class SAC(EntropyRegularised):
     def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
         self.config = config
         self.obs_dim, self.act_dim = obs_dim, act_dim
@@ -99,25 +127,6 @@ class SAC:
         state = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
         action = self.actor.sample(state)[0] if explore else self.actor.deterministic(state)
         return action[0].cpu().numpy()
-
-    def reset_noise(self) -> None:
-        pass  # exploration is the policy's own sampling
-
-    def observe(self, obs: np.ndarray) -> None:
-        pass  # no observation statistics (obs_normalization wraps the agent in NormalizedObservations)
-
-    def schedule(self) -> dict[str, float]:
-        return schedule_metrics(float("nan"), self.actor_optimizer, self.critic_optimizer)  # no noise process
-
-    def offload(self, worker: EnvProcess) -> None:
-        pass  # its targets sample the policy it updates, drawing from this process's generator
-
-    def prefetch(self, batch: Batch) -> None:
-        pass
-
-    @property
-    def alpha(self) -> torch.Tensor:
-        return self.log_alpha.detach().exp()
 
     @torch.no_grad()
     def td_target(self, rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,

@@ -274,6 +274,9 @@ def test_max_hours_ends_the_run_with_the_first_epoch_past_it_and_a_resume_may_gi
     columns = read_csv(run / "metrics.csv")
     assert len(columns["step"]) == 1 and np.isfinite(columns["eval/mean_return"][0])  # evaluated, as a last epoch
     assert checkpoint.load(run)["epoch"] == 1 and status(run, config) == "done"  # a sweep counts it finished
+    from arise.training.status import run_status
+
+    assert "h of training of its 1e-09 h budget" in run_status(run) and "h to go" not in run_status(run)
     resume(run, ["max_hours=0"])  # the budget lifted: on to its epochs
     assert len(read_csv(run / "metrics.csv")["step"]) == 5 and checkpoint.load(run)["epoch"] == 5
 

@@ -75,7 +75,9 @@ def run_status(run_dir: Path) -> str:
     lines = [f"{config['algorithm']} on {config['env']} ({run_dir})"]
     metrics = read_csv(metrics_path) if metrics_path.is_file() else {}
     if metrics:
-        lines += _progress_lines(metrics, metrics_path, total, _best_step(run_dir))
+        budget = config.get("max_hours") or 0.0
+        lines += _progress_lines(metrics, metrics_path, total, _best_step(run_dir),
+                                 float(budget) if isinstance(budget, int | float) else 0.0)
     else:
         lines.append("  no epoch logged yet")
     return "\n".join([*lines, _checkpoint_line(run_dir)])
@@ -95,15 +97,19 @@ def _best_step(run_dir: Path) -> int | None:
 
 
 def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: int,
-                    best_step: int | None) -> list[str]:
-    """Progress and speed, then the last evaluation and best.pt's (the highest where best.pt is not logged)."""
+                    best_step: int | None, max_hours: float = 0.0) -> list[str]:
+    """Progress and speed (against max_hours too, where the run has that budget), then the last evaluation and
+    best.pt's (the highest where best.pt is not logged)."""
     if not {"step", "time/elapsed_s", "time/sps"} <= metrics.keys():
         raise AriseError(f"'{metrics_path}' lacks the step and time/* columns: it is not an arise metrics file")
     step, elapsed = metrics["step"][-1], metrics["time/elapsed_s"][-1]
     recent = [v for v in metrics["time/sps"][-RECENT_EPOCHS:] if not math.isnan(v)]
     sps = sum(recent) / len(recent) if recent else math.nan
     left = (total - step) / sps / 3600 if sps > 0 and step < total else 0.0
-    lines = [f"  progress: {step:,.0f} of {total:,} steps, {elapsed / 3600:.2f} h of training, "
+    budget = ""
+    if max_hours > 0:
+        left, budget = min(left, max(0.0, max_hours - elapsed / 3600)), f" of its {max_hours:g} h budget"
+    lines = [f"  progress: {step:,.0f} of {total:,} steps, {elapsed / 3600:.2f} h of training{budget}, "
              f"{sps:.0f} steps/s over the last {len(recent)} epochs" + (f", ~{left:.1f} h to go" if left else "")]
     evaluations = metrics.get("eval/mean_return", [])
     last = _last(evaluations)

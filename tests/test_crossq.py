@@ -68,7 +68,7 @@ def test_the_actor_steps_every_policy_delay_updates_and_acting_moves_no_statisti
     action = agent.act(np.ones(OBS, np.float32), explore=False)
     assert np.array_equal(action, agent.act(np.ones(OBS, np.float32), explore=False)) and abs(action[0]) < 1
     assert all(torch.equal(a, b) for a, b in zip(statistics, agent.actor.buffers(), strict=True))
-    assert agent.actor.training and agent.critic.training  # back in training mode after acting
+    assert not agent.actor.training and not agent.critic.training  # on running statistics between updates
 
 
 def test_a_resumed_crossq_run_equals_an_uninterrupted_one(tmp_path) -> None:

@@ -40,15 +40,14 @@ PARTS = ("actor", "critic", "actor_optimizer", "critic_optimizer", "alpha_optimi
 
 
 @contextlib.contextmanager
-def running_statistics(*nets: nn.Module) -> Iterator[None]:
-    """The nets' normalisers on their running statistics (eval mode) meanwhile, then back in training mode."""
-    for net in nets:
-        net.eval()
+def batch_statistics(net: nn.Module) -> Iterator[None]:
+    """The net's normalisers on (and learning) their batch's statistics meanwhile (training mode); outside such a
+    pass the nets stay in eval mode, their normalisers on the running statistics."""
+    net.train()
     try:
         yield
     finally:
-        for net in nets:
-            net.train()
+        net.eval()
 
 
 class CrossQ(EntropyRegularised):
@@ -60,6 +59,8 @@ class CrossQ(EntropyRegularised):
         init = torch.Generator().manual_seed(seed)
         self.actor = SquashedGaussianActor(obs_dim, act_dim, config.actor_layers, init, renorm=True).to(self.device)
         self.critic = TwinQCritic(obs_dim, act_dim, config.critic_layers, init, renorm=True).to(self.device)
+        self.actor.eval()  # but in the passes that learn statistics (batch_statistics)
+        self.critic.eval()
         self.actor_optimizer = flat_adam(self.actor, config.actor_learning_rate, betas=ADAM_BETAS)
         self.critic_optimizer = flat_adam(self.critic, config.critic_learning_rate, config.critic_weight_decay,
                                           betas=ADAM_BETAS)
@@ -78,17 +79,17 @@ class CrossQ(EntropyRegularised):
     @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         state = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
-        with running_statistics(self.actor):
-            action = self.actor.sample(state)[0] if explore else self.actor.deterministic(state)
+        action = self.actor.sample(state)[0] if explore else self.actor.deterministic(state)
         return action[0].cpu().numpy()
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One step of L_Q on the joined pass; every policy_delay-th update, one of L_pi and L_alpha."""
         obs, actions, rewards, next_obs, terminated, weights, discounts = as_tensors(batch, self.device)
         alpha, size = self.alpha, len(obs)
-        with torch.no_grad(), running_statistics(self.actor):
+        with torch.no_grad():
             next_action, next_log_prob = self.actor.sample(next_obs)
-        q_both = torch.stack(self.critic(torch.cat([obs, next_obs]), torch.cat([actions, next_action])))
+        with batch_statistics(self.critic):
+            q_both = torch.stack(self.critic(torch.cat([obs, next_obs]), torch.cat([actions, next_action])))
         q, next_q = q_both[:, :size], q_both[:, size:].detach()
         target = bootstrapped_target(rewards, self.config.gamma if discounts is None else discounts, terminated,
                                      next_q.amin(0) - alpha * next_log_prob)
@@ -104,8 +105,9 @@ class CrossQ(EntropyRegularised):
 
     def _actor_step(self, obs: torch.Tensor, alpha: torch.Tensor) -> dict[str, float]:
         """One Adam step on L_pi with the critics fixed (their normalisers on running statistics), then on L_alpha."""
-        action, log_prob = self.actor.sample(obs)
-        with no_weight_grads(self.critic), running_statistics(self.critic):
+        with batch_statistics(self.actor):
+            action, log_prob = self.actor.sample(obs)
+        with no_weight_grads(self.critic):
             loss = actor_loss(log_prob, torch.stack(self.critic(obs, action)), alpha)
             self.actor_optimizer.step(loss)
         self.alpha_optimizer.step(alpha_loss(self.log_alpha, log_prob, self.target_entropy))

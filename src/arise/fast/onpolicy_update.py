@@ -145,7 +145,6 @@ class ValueByHand:
         return loss
 
 
-
 class FisherByHand:
     """TRPO's Fisher-vector product (F + damping I) v at the rollout's policy, F the Hessian of the mean KL there,
     without differentiating twice. For the Gaussian policy of algos/onpolicy.py, at theta_old (mu = mu_old):

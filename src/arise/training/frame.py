@@ -111,7 +111,7 @@ class RunFrame:
         raise NotImplementedError
 
     def elapsed_s(self) -> float:
-        """Training wall-clock so far, the run's earlier sessions included."""
+        """Training wall-clock so far, the time before the run was last resumed included."""
         return self.elapsed_before + time.perf_counter() - self.started
 
     def is_last_epoch(self, epoch: int) -> bool:

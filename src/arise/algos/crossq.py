@@ -23,7 +23,6 @@ import contextlib
 from collections.abc import Iterator
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -60,10 +59,7 @@ def batch_statistics(net: nn.Module) -> Iterator[None]:
 
 class CrossQ(EntropyRegularised):
     def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
-        self.config = config
-        self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.td_errors: np.ndarray | None = None  # of the last update's batch, for prioritised replay
-        self.device = torch.device(config.torch_device)
+        super().__init__(config, obs_dim, act_dim)
         init = torch.Generator().manual_seed(seed)
         self.actor = SquashedGaussianActor(obs_dim, act_dim, config.actor_layers, init, renorm=True).to(self.device)
         self.critic = TwinQCritic(obs_dim, act_dim, config.critic_layers, init, renorm=True).to(self.device)

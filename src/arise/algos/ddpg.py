@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from arise.algos.base import OffPolicyBase
 from arise.algos.losses import bootstrapped_target, weighted_mse
 from arise.algos.nets import DeterministicActor, LateActionCritic, load_state_dicts, no_weight_grads, state_dicts
 from arise.algos.noise import epsilon_at, make_noise, schedule_learning_rates, schedule_metrics, scheduled_noise_scale
@@ -56,12 +57,9 @@ def actor_loss(q_policy: torch.Tensor) -> torch.Tensor:
     return -q_policy.mean()
 
 
-class DDPG:
+class DDPG(OffPolicyBase):
     def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
-        self.config = config
-        self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.td_errors: np.ndarray | None = None  # of the last update's batch, for prioritised replay
-        self.device = torch.device(config.torch_device)
+        super().__init__(config, obs_dim, act_dim)
         self.state_range, self.action_range = config.state_range, config.action_range
 
         init = torch.Generator().manual_seed(seed)

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from arise.algos.base import OffPolicyBase
 from arise.algos.losses import bootstrapped_target, twin_critic_loss
 from arise.algos.nets import SquashedGaussianActor, TwinQCritic, load_state_dicts, no_weight_grads, state_dicts
 from arise.algos.noise import schedule_learning_rates, schedule_metrics
@@ -67,7 +68,7 @@ def asymmetry(actor: SquashedGaussianActor, obs: torch.Tensor, mirror: Mirror) -
     return (actor(obs)[0] - mirror_actions(actor(mirror_obs(obs))[0])).square().sum(1).mean()
 
 
-class EntropyRegularised:
+class EntropyRegularised(OffPolicyBase):
     """What SAC, TQC and CrossQ share around their updates: acting by their squashed Gaussian policy (a sample
     exploring, tanh of its mean otherwise), no noise process, no observation statistics of their own, no work for
     the env's child process, and the temperature alpha = exp(log_alpha)."""
@@ -76,7 +77,6 @@ class EntropyRegularised:
     actor_optimizer: FlatAdam
     critic_optimizer: FlatAdam
     log_alpha: torch.Tensor
-    device: torch.device
 
     def init_temperature(self, config: RunConfig, act_dim: int, betas: tuple[float, float] = (0.9, 0.999)) -> None:
         """log_alpha from initial_alpha, its own Adam, and the target entropy (-dim(A) unless the config gives one)."""
@@ -112,10 +112,7 @@ class EntropyRegularised:
 
 class SAC(EntropyRegularised):
     def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
-        self.config = config
-        self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.td_errors: np.ndarray | None = None  # of the last update's batch, for prioritised replay
-        self.device = torch.device(config.torch_device)
+        super().__init__(config, obs_dim, act_dim)
         init = torch.Generator().manual_seed(seed)
         self.actor = SquashedGaussianActor(obs_dim, act_dim, config.actor_layers, init).to(self.device)
         self.critic = TwinQCritic(obs_dim, act_dim, config.critic_layers, init).to(self.device)

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from arise.algos.base import OffPolicyBase
 from arise.algos.losses import bootstrapped_target, twin_critic_loss
 from arise.algos.nets import DeterministicActor, TwinQCritic, load_state_dicts, no_weight_grads, state_dicts
 from arise.algos.noise import schedule_learning_rates, schedule_metrics, scheduled_noise_scale
@@ -43,12 +44,9 @@ def actor_loss(q1_policy: torch.Tensor) -> torch.Tensor:
     return -q1_policy.mean()
 
 
-class TD3:
+class TD3(OffPolicyBase):
     def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
-        self.config = config
-        self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.td_errors: np.ndarray | None = None  # of the last update's batch, for prioritised replay
-        self.device = torch.device(config.torch_device)
+        super().__init__(config, obs_dim, act_dim)
         init = torch.Generator().manual_seed(seed)
         self.actor = DeterministicActor(obs_dim, act_dim, config.actor_layers, False, 0.0, init,
                                         config.final_layer_init).to(self.device)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -100,10 +99,7 @@ def quantile_huber_loss(quantiles: torch.Tensor, targets: torch.Tensor, weights:
 
 class TQC(EntropyRegularised):
     def __init__(self, config: RunConfig, obs_dim: int, act_dim: int, seed: int) -> None:
-        self.config = config
-        self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.td_errors: np.ndarray | None = None  # of the last update's batch, for prioritised replay
-        self.device = torch.device(config.torch_device)
+        super().__init__(config, obs_dim, act_dim)
         init = torch.Generator().manual_seed(seed)
         self.actor = SquashedGaussianActor(obs_dim, act_dim, config.actor_layers, init).to(self.device)
         self.critic = QuantileCritics(obs_dim, act_dim, config.critic_layers, config.n_critics, config.n_quantiles,

@@ -9,8 +9,8 @@ from arise.algos.crossq import CrossQ
 from arise.algos.nets import BatchRenorm
 from arise.config import load, validate
 from arise.replay import Batch
-from arise.training.logs import read_csv
-from arise.training.run import resume, train
+from arise.training.run import train
+from tests.resumption import whole_and_split
 
 OBS, ACT = 3, 1
 SMALL = {"algorithm": "crossq", "actor_layers": [16, 16], "critic_layers": [16, 16], "batch_size": 8,
@@ -74,10 +74,7 @@ def test_a_resumed_crossq_run_equals_an_uninterrupted_one(tmp_path) -> None:
     values = {**SMALL, "env": "pendulum", "steps": 100, "warm_up": 150, "random_warm_up": True, "batch_size": 32,
               "policy_delay": 3, "eval_interval": 2, "eval_episodes": 1, "plot": "none", "seed": 4,
               "save_buffer": True}
-    train(validate({**values, "epochs": 5, "checkpoint_interval": 5}), tmp_path, "whole")
-    train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
-    resume(tmp_path / "split", ["epochs=5"])
-    whole, split = (read_csv(tmp_path / name / "metrics.csv") for name in ("whole", "split"))
+    *_, whole, split = whole_and_split({**values, "checkpoint_interval": 5}, tmp_path, epochs=5, split_at=3)
     for key in ("rollout/epoch_reward", "train/critic_loss", "train/actor_loss", "train/alpha"):
         np.testing.assert_array_equal(split[key], whole[key], err_msg=key)
     evaluated = ~np.isnan(whole["eval/mean_return"])  # the split run's epoch 3 evaluated too, as its last

@@ -13,6 +13,7 @@ from arise.training import checkpoint
 from arise.training.logs import read_csv
 from arise.training.policy import load_agent
 from arise.training.run import resume, train
+from tests.resumption import kill_after_first_checkpoint, whole_and_split
 
 TINY = {"algorithm": "ppo", "env": "pendulum", "steps": 64, "n_envs": 2, "batch_size": 32, "n_epochs": 2,
         "actor_layers": [16, 16], "critic_layers": [16, 16], "eval_interval": 2, "eval_episodes": 1,
@@ -38,10 +39,7 @@ def same_state(a: object, b: object) -> bool:
 ], ids=["ppo", "ppo-normalised", "trpo-falls", "ppo-async"])
 def test_a_resumed_run_equals_the_uninterrupted_one_bit_for_bit(tmp_path, values: dict) -> None:
     config = {**TINY, **values}
-    whole = train(validate({**config, "epochs": 6}), tmp_path, "whole")
-    train(validate({**config, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
-    resumed = resume(tmp_path / "split", ["epochs=6"])
-    split, uninterrupted = read_csv(tmp_path / "split" / "metrics.csv"), read_csv(tmp_path / "whole" / "metrics.csv")
+    whole, resumed, uninterrupted, split = whole_and_split(config, tmp_path, epochs=6, split_at=3)
     for key in (key for key in uninterrupted if key.startswith(("train/", "rollout/")) or key == "step"):
         assert np.array_equal(split[key], uninterrupted[key], equal_nan=True), key
     evaluated = ~np.isnan(uninterrupted["eval/mean_return"])  # the split run evaluates its last epoch 3 too
@@ -74,24 +72,10 @@ def test_status_says_how_an_on_policy_run_resumes(tmp_path, capsys) -> None:
 
 
 def test_a_killed_run_resumes_with_no_gap(tmp_path) -> None:
-    import signal
-    import subprocess
-    import sys
-    import time
-
     config = tmp_path / "tiny.json"
     config.write_text(json.dumps({**TINY, "epochs": 400, "checkpoint_interval": 2, "eval_interval": 0}))
-    command = [sys.executable, "-m", "arise.cli", "train", str(config), "--runs-dir", str(tmp_path), "--name", "k"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    latest = tmp_path / "k" / "checkpoints" / "latest.pt"
-    deadline = time.monotonic() + 120
-    while not latest.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(1.0)  # kill somewhere in the middle of later epochs
-    process.send_signal(signal.SIGKILL)
-    process.wait()
-    saved_epoch = checkpoint.load(tmp_path / "k")["epoch"]
-    assert 2 <= saved_epoch < 400
+    saved_epoch = kill_after_first_checkpoint([str(config), "--runs-dir", str(tmp_path), "--name", "k"], tmp_path / "k",
+                                              epochs=400)
     resume(tmp_path / "k", [f"epochs={saved_epoch + 2}"])
     assert read_csv(tmp_path / "k" / "metrics.csv")["step"] == [64 * (i + 1) for i in range(saved_epoch + 2)]
 

@@ -11,6 +11,7 @@ from arise.cli import EXIT_USER_ERROR, main
 from arise.config import validate
 from arise.training.logs import read_csv
 from arise.training.run import resume, train
+from tests.resumption import kill_after_first_checkpoint, whole_and_split
 
 BASE = {"env": "pendulum", "steps": 100, "warm_up": 150, "random_warm_up": True, "batch_size": 32,
         "actor_layers": [16, 16], "critic_layers": [16, 16], "noise_type": "ou", "eval_interval": 2,
@@ -25,13 +26,9 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, monkeypatch, batch_norm:
     monkeypatch.setattr(runtime, "cpu_has_bf16_products", lambda: True)  # bf16 computes on any CPU, slowly
     values = {**BASE, "actor_batch_norm": batch_norm, "critic_batch_norm": batch_norm, "n_step": n_step,
               "obs_normalization": normalise, "precision": precision}
-    whole = train(validate({**values, "epochs": 6}), tmp_path, "whole")
-    train(validate({**values, "epochs": 3, "checkpoint_interval": 3}), tmp_path, "split")
-    resumed = resume(tmp_path / "split", ["epochs=6"])
+    whole, resumed, whole_rows, split_rows = whole_and_split(values, tmp_path, epochs=6, split_at=3)
 
     keys = ("step", "rollout/epoch_reward", "train/critic_loss", "train/actor_loss", "train/q_mean")
-    split_rows = read_csv(tmp_path / "split" / "metrics.csv")
-    whole_rows = read_csv(tmp_path / "whole" / "metrics.csv")
     for key in keys:
         assert split_rows[key] == whole_rows[key], key  # the CSV continues seamlessly
     assert [r["train/critic_loss"] for r in resumed.history] == [r["train/critic_loss"] for r in whole.history[3:]]
@@ -60,24 +57,9 @@ def test_resume_rewrites_rows_logged_after_the_checkpoint(tmp_path, capsys) -> N
 
 
 def test_a_run_killed_with_sigkill_resumes(tmp_path) -> None:
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    command = [sys.executable, "-m", "arise.cli", "train", "ddpg/pendulum", "--runs-dir", str(tmp_path),
-               "--name", "k", "--set", "plot=none", "--set", "epochs=40", "--set", "checkpoint_interval=2"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    latest = tmp_path / "k" / "checkpoints" / "latest.pt"
-    deadline = time.monotonic() + 120
-    while not latest.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(1.0)  # kill somewhere in the middle of later epochs
-    process.send_signal(signal.SIGKILL)
-    process.wait()
-    from arise.training import checkpoint
-    saved_epoch = checkpoint.load(tmp_path / "k")["epoch"]
-    assert 2 <= saved_epoch < 40
+    saved_epoch = kill_after_first_checkpoint(["ddpg/pendulum", "--runs-dir", str(tmp_path), "--name", "k", "--set",
+                                               "plot=none", "--set", "epochs=40", "--set", "checkpoint_interval=2"],
+                                              tmp_path / "k", epochs=40)
     result = resume(tmp_path / "k", [f"epochs={saved_epoch + 2}"])
     steps = read_csv(tmp_path / "k" / "metrics.csv")["step"]
     assert steps == [200 * (i + 1) for i in range(saved_epoch + 2)]  # no gap, no duplicate

@@ -38,7 +38,7 @@ from arise.errors import AriseError, CheckpointError, ConfigError, DivergedError
 from arise.training import checkpoint, runlock
 from arise.training.best import reached_in
 from arise.training.logs import read_csv, read_run_config
-from arise.training.status import age, last_value
+from arise.training.status import age, last_value, planned_steps
 
 if TYPE_CHECKING:
     from arise.training.frame import EvaluationCallback
@@ -151,8 +151,7 @@ def sweep_status(sweep_dir: Path) -> str:
     lines = [f"sweep {sweep_dir}: {len(runs)} runs"]
     for run in runs:
         config = read_run_config(run)
-        total = config.get("epochs", 0) * config.get("steps", 0) if is_whole_number(config.get("epochs")) and \
-            is_whole_number(config.get("steps")) else 0
+        total = planned_steps(config)
         metrics_path = run / "metrics.csv"
         metrics = read_csv(metrics_path) if metrics_path.is_file() else {}
         if not metrics:

@@ -68,11 +68,11 @@ def run_status(run_dir: Path) -> str:
     """A few lines: progress and speed, last and best evaluation, checkpoint and memory files."""
     metrics_path = run_dir / "metrics.csv"
     config = read_run_config(run_dir)
-    missing = [key for key in ("algorithm", "env", "epochs", "steps") if key not in config]
-    missing += [key for key in ("epochs", "steps") if key in config and not isinstance(config[key], int)]
+    missing = [key for key in ("algorithm", "env") if key not in config]
+    missing += [key for key in ("epochs", "steps") if not is_whole_number(config.get(key))]
     if missing:
         raise AriseError(f"'{run_dir / 'config.json'}' has no valid {', '.join(missing)}: the run's config is damaged")
-    total = config["epochs"] * config["steps"]
+    total = planned_steps(config)
     lines = [f"{config['algorithm']} on {config['env']} ({run_dir})"]
     metrics = read_csv(metrics_path) if metrics_path.is_file() else {}
     if metrics:
@@ -81,16 +81,24 @@ def run_status(run_dir: Path) -> str:
                                  float(budget) if isinstance(budget, int | float) else 0.0)
     else:
         lines.append("  no epoch logged yet")
-    lines.append(_checkpoint_line(run_dir))
+    latest = run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST
+    # mmap: old checkpoints may hold gigabytes of memory inline
+    saved = checkpoint.load(latest, mmap=True, needs=("step",)) if latest.is_file() else None
+    lines.append(_checkpoint_line(run_dir, saved))
     if isinstance(target := config.get("target_return"), int | float):
-        lines.append(_target_line(run_dir, float(target)))
+        lines.append(_target_line(saved, float(target)))
     return "\n".join(lines)
 
 
-def _target_line(run_dir: Path, target: float) -> str:
-    """Whether best.pt meets target_return, as latest.pt records it."""
-    latest = run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST
-    progress = checkpoint.load(latest, mmap=True, needs=("progress",)).get("progress") if latest.is_file() else None
+def planned_steps(config: dict) -> int:
+    """epochs x steps of a run's config.json; 0 where either is missing or not a whole number."""
+    epochs, steps = config.get("epochs"), config.get("steps")
+    return epochs * steps if is_whole_number(epochs) and is_whole_number(steps) else 0
+
+
+def _target_line(saved: dict | None, target: float) -> str:
+    """Whether best.pt meets target_return, as latest.pt (`saved`) records it."""
+    progress = saved.get("progress") if saved is not None else None
     score = progress.get("best_eval") if isinstance(progress, dict) else None
     if not isinstance(score, int | float) or not math.isfinite(score):
         return f"  target_return {target:g}: no best.pt scored yet"
@@ -142,14 +150,12 @@ def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: 
     return lines
 
 
-def _checkpoint_line(run_dir: Path) -> str:
-    """Where latest.pt stands and whether the replay memory is saved with it."""
+def _checkpoint_line(run_dir: Path, saved: dict | None) -> str:
+    """Where latest.pt (`saved`, None where there is none) stands and whether the replay memory is saved with it."""
     directory = run_dir / checkpoint.CHECKPOINT_DIR
     latest, memory = directory / checkpoint.LATEST, directory / checkpoint.MEMORY
-    if not latest.is_file():
+    if saved is None:
         return f"  checkpoint: none yet (a resume needs {checkpoint.CHECKPOINT_DIR}/{checkpoint.LATEST})"
-    # mmap: old checkpoints may hold gigabytes of memory inline
-    saved = checkpoint.load(latest, mmap=True, needs=("step",))
     step = saved["step"]
     if not is_whole_number(step):
         raise AriseError(f"checkpoint '{latest}' has no whole step count (got {step!r}): it is damaged; "

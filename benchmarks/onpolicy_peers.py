@@ -58,7 +58,7 @@ def peer_model(config: RunConfig, env: Any) -> Any:
         if config.actor_learning_rate != config.critic_learning_rate:
             raise SystemExit(f"{config.env}: SB3's PPO has one learning rate; the preset gives two")
         return PPO("MlpPolicy", env, learning_rate=config.actor_learning_rate, n_epochs=config.n_epochs,
-                   clip_range=config.clip_range, clip_range_vf=config.clip_range_vf, ent_coef=config.ent_coef,
+                   clip_range=config.clip_range, ent_coef=config.ent_coef,
                    vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, **shared)
     from sb3_contrib import TRPO
 

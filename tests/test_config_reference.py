@@ -23,7 +23,7 @@ def test_every_key_is_in_one_group_table_1_first_as_the_report_names_them() -> N
     grouped = [key for group in cfg.GROUPS for key in group.model_fields]
     assert grouped == list(cfg.RunConfig.model_fields)  # each key once, config.json in the groups' order
     assert list(cfg.Table1Keys.model_fields) == list(TABLE_1)  # the report's order, its names
-    assert len(grouped) == 96 and sum(map(cfg.is_advanced, grouped)) == 29
+    assert len(grouped) == 94 and sum(map(cfg.is_advanced, grouped)) == 28
 
 
 def test_which_algorithms_read_a_key_comes_from_its_group_or_its_own_mark() -> None:

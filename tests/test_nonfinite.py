@@ -347,12 +347,12 @@ def test_a_resume_with_its_memory_keeps_the_critic_loss_window(tmp_path, save_bu
     """Critics broken right at a resume: with the memory the checkpointed window judges the first epoch;
     without it the window starts afresh (blind for 10 epochs, then the broken loss is the norm)."""
     run = tmp_path / "run"
-    Trainer(validate({**RUNAWAY, "epochs": 20, "save_buffer": save_buffer, "resume_refill": 100}), run).run()
+    Trainer(validate({**RUNAWAY, "epochs": 20, "save_buffer": save_buffer}), run).run()
     payload = checkpoint.load(run / "checkpoints" / "latest.pt")
     assert len(payload["progress"]["critic_losses"]) == 16  # the epochs with updates by step 400
     for name, value in payload["agent"]["critic"].items():
         payload["agent"]["critic"][name] = value * 30.0
-    resumed = Trainer(validate({**RUNAWAY, "save_buffer": save_buffer, "resume_refill": 100}), run, resuming=True)
+    resumed = Trainer(validate({**RUNAWAY, "save_buffer": save_buffer}), run, resuming=True)
     if stops:
         with pytest.raises(DivergedError, match=r"at step 420: .* of the previous 16 epochs"):
             resumed.run(resume=payload)

@@ -170,7 +170,7 @@ def random_rollout(agent: object, size: int, seed: int) -> Rollout:
                    torch.randn(size, generator=generator), torch.randn(size, generator=generator))
 
 
-@pytest.mark.parametrize("values", [{}, {"activation": "relu", "clip_range_vf": 0.05, "ent_coef": 0.01,
+@pytest.mark.parametrize("values", [{}, {"activation": "relu", "ent_coef": 0.01,
                                          "max_grad_norm": 0.01, "log_std_init": -1.0}])
 def test_ppos_step_by_hand_is_the_reference(values: dict) -> None:
     """Three steps each way from the same start (the later ones off the rollout's policy: ratios leave the clip)."""

@@ -81,21 +81,11 @@ def test_resume_refuses_to_change_what_is_learnt(tmp_path, capsys) -> None:
 
 
 def test_resume_without_the_memory_refills_it_before_updating(tmp_path) -> None:
-    values = {**BASE, "save_buffer": False, "warm_up": 150, "resume_refill": 250}
+    values = {**BASE, "save_buffer": False, "warm_up": 250}
     train(validate({**values, "epochs": 3}), tmp_path, "r")
     resumed = resume(tmp_path / "r", ["epochs=7"])
-    assert "train/critic_loss" not in resumed.history[1]  # 200 transitions < resume_refill: still refilling
+    assert "train/critic_loss" not in resumed.history[1]  # 200 transitions < warm_up: still refilling
     assert "train/critic_loss" in resumed.history[2]
-
-
-def test_a_refill_bigger_than_the_memory_stops_at_its_capacity(tmp_path, capsys) -> None:
-    values = {**BASE, "save_buffer": False, "buffer_size": 300, "resume_refill": 10_000}
-    train(validate({**values, "epochs": 3}), tmp_path, "r")
-    capsys.readouterr()
-    resumed = resume(tmp_path / "r", ["epochs=7"])
-    assert "resuming without the replay memory: 300 transitions" in capsys.readouterr().out
-    assert "train/critic_loss" not in resumed.history[1]  # 200 of 300
-    assert "train/critic_loss" in resumed.history[2]  # full: it would never reach 10,000
 
 
 def test_a_corrupt_memory_file_costs_the_memory_not_the_run(tmp_path, capsys) -> None:

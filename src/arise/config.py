@@ -306,8 +306,6 @@ class PPOKeys(Group):
                           "(not the run's epochs).")
     clip_range: float = Field(0.2, gt=0, lt=1, description="epsilon of the clipped surrogate: the probability ratio "
                               "counts within [1 - epsilon, 1 + epsilon].")
-    clip_range_vf: float | None = Field(None, gt=0, description="Value predictions move at most this far from the "
-                                        "rollout's (SB3's value clipping); null: unclipped.")
     ent_coef: float = Field(0.0, ge=0, description="Weight of the entropy bonus in the loss.")
     vf_coef: float = Field(0.5, ge=0, description="Weight of the value loss in the loss.")
     max_grad_norm: float = Field(0.5, gt=0, description="Gradients are rescaled to at most this global norm.")
@@ -392,11 +390,6 @@ class EvaluationKeys(Group):
                                 "checkpoints/policies/step-<N>.pt (a policy file, ~0.7 MB for a humanoid), so that "
                                 "any evaluated policy can be exported later, not only best.pt's.")
     weights_path: str | None = Field(None, description="Checkpoint file or run directory to load.")
-    resume_refill: int = Field(0, ge=0, description="Transitions gathered with the policy before updates "
-                               "continue, when --resume finds no replay memory in the checkpoint (at least warm_up, "
-                               "at most buffer_size). On its own no size saved a trained SAC humanoid (10k and 100k "
-                               "both fell over, docs/results.md): use save_buffer for long runs.",
-                               json_schema_extra=only(*OFF_POLICY, advanced=True))
 
 
 class RuntimeKeys(Group):
@@ -599,9 +592,12 @@ RETIRED_KEYS: dict[str, Any] = {
     "resume_anchor": 0.0, "resume_anchor_tau": 1e-4, "resume_anchor_updates": None,  # a memory-less resume's pull
     "resume_conservatism": 0.0, "critic_conservatism": 0.0,  # CQL's gap in SAC's critic loss
     "training_episode_limit": 0,  # a time limit on training episodes shorter than the env's
+    "clip_range_vf": None,  # PPO's value clipping (SB3's)
+    "resume_refill": 0,  # a memory-less resume's refill beyond warm_up
 }
 # ... except where the value only mattered in a memory-less resume, which a run that saved its memory never made
-ONLY_IN_MEMORYLESS_RESUME = {"resume_anchor", "resume_anchor_tau", "resume_anchor_updates", "resume_conservatism"}
+ONLY_IN_MEMORYLESS_RESUME = {"resume_anchor", "resume_anchor_tau", "resume_anchor_updates", "resume_conservatism",
+                             "resume_refill"}
 
 
 def without_retired(values: dict[str, Any]) -> dict[str, Any]:

@@ -9,9 +9,9 @@ of N envs x T steps, n_epochs passes over it in shuffled minibatches of batch_si
 
 with A the GAE advantages normalised over the minibatch, and the gradient rescaled to at most max_grad_norm.
 As Stable-Baselines3 (whose tuned values RL Zoo gives), and not in the paper: the value loss is the mean squared
-error without a 1/2; with clip_range_vf its predictions are V_old + clip(V - V_old, -c, c); policy and value are
-separate networks, each with Adam (actor_learning_rate, critic_learning_rate: RL Zoo's one learning_rate is both,
-and two Adams of one step size are one Adam over both).
+error without a 1/2, the values unclipped (SB3's default); policy and value are separate networks, each with
+Adam (actor_learning_rate, critic_learning_rate: RL Zoo's one learning_rate is both, and two Adams of one step size
+are one Adam over both).
 
 reference_step below is the reference, in plain autograd; by default the same step runs by hand
 (fast/onpolicy_update.py), which tests/test_onpolicy.py checks against it.
@@ -88,9 +88,8 @@ class PPO(ActsByNets):
         if self.fast is None:
             return self.reference_step(batch)
         c = self.config
-        return self.fast.step(batch.obs, batch.actions, batch.log_probs, batch.values, normalized(batch.advantages),
-                              batch.returns, c.clip_range, c.clip_range_vf, c.ent_coef, c.vf_coef,
-                              c.max_grad_norm).cpu()
+        return self.fast.step(batch.obs, batch.actions, batch.log_probs, normalized(batch.advantages), batch.returns,
+                              c.clip_range, c.ent_coef, c.vf_coef, c.max_grad_norm).cpu()
 
     def reference_step(self, batch: Rollout) -> torch.Tensor:
         """One Adam step on one minibatch (eq. 9) by autograd; returns its statistics in the order of STATS."""
@@ -99,10 +98,7 @@ class PPO(ActsByNets):
         log_ratio = gaussian_log_prob(mean, log_std, batch.actions) - batch.log_probs
         ratio = log_ratio.exp()
         policy_loss = clipped_surrogate_loss(ratio, normalized(batch.advantages), c.clip_range)
-        values = self.nets.value(batch.obs)
-        if c.clip_range_vf is not None:
-            values = batch.values + (values - batch.values).clamp(-c.clip_range_vf, c.clip_range_vf)
-        value_loss = F.mse_loss(values, batch.returns)
+        value_loss = F.mse_loss(self.nets.value(batch.obs), batch.returns)
         entropy = gaussian_entropy(log_std)
         loss = policy_loss + c.vf_coef * value_loss - c.ent_coef * entropy
         policy_grad, value_grad = flat_grads(loss, self.nets.policy, self.nets.value)

@@ -92,9 +92,9 @@ class PPOByHand:
         self.actor_optimizer, self.critic_optimizer = actor_optimizer, critic_optimizer
 
     @torch.no_grad()
-    def step(self, obs: torch.Tensor, actions: torch.Tensor, old_log_probs: torch.Tensor, old_values: torch.Tensor,
-             advantages: torch.Tensor, returns: torch.Tensor, clip_range: float, clip_range_vf: float | None,
-             ent_coef: float, vf_coef: float, max_grad_norm: float) -> torch.Tensor:
+    def step(self, obs: torch.Tensor, actions: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
+             returns: torch.Tensor, clip_range: float, ent_coef: float, vf_coef: float,
+             max_grad_norm: float) -> torch.Tensor:
         """Returns (policy loss, value loss, entropy, approx KL, clip fraction), as the reference step."""
         size, log_std = len(obs), self.log_std
         policy_trace, value_trace = self.policy.forward(obs), self.value.forward(obs)
@@ -105,14 +105,8 @@ class PPOByHand:
         ratio = log_ratio.exp()
         unclipped, clipped = ratio * advantages, ratio.clamp(1 - clip_range, 1 + clip_range) * advantages
         policy_loss = -torch.minimum(unclipped, clipped).mean()
-        values = value_trace[-1].squeeze(1)
-        grad_values = values - returns if clip_range_vf is None else None
-        if clip_range_vf is not None:  # V_old + clip(V - V_old): no gradient where the clip holds
-            change = values - old_values
-            grad_values = (old_values + change.clamp(-clip_range_vf, clip_range_vf) - returns).mul_(
-                change.abs() <= clip_range_vf)
-            values = old_values + change.clamp(-clip_range_vf, clip_range_vf)
-        value_loss = (values - returns).square().mean()
+        grad_values = value_trace[-1].squeeze(1) - returns
+        value_loss = grad_values.square().mean()
         entropy = (log_std + 0.5 * (1.0 + LOG_2PI)).sum()
 
         grad_log_prob = (advantages * (unclipped <= clipped)).mul_(ratio).mul_(-1.0 / size)

@@ -24,11 +24,10 @@ from arise.training.build import new_memory, stored_weights
 from arise.training.state import Trainer
 
 # What a resume may change that leaves what a run learns alone, so that sweeps and seed bands ignore it too:
-# resume_refill acts only in a memory-less resume, precision is arithmetic, and the tolerances and the time budget
-# change what is learnt only where they stop it
+# precision is arithmetic, and the tolerances and the time budget change what is learnt only where they stop it
 RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "best_check_episodes",
                          "checkpoint_interval", "threads", "save_buffer", "keep_policies", "description",
-                         "resume_refill", "precision", "max_nonfinite", "critic_loss_limit", "max_hours",
+                         "precision", "max_nonfinite", "critic_loss_limit", "max_hours",
                          "target_return"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
@@ -119,7 +118,7 @@ def restore(trainer: Trainer, saved: dict[str, Any]) -> int:
             _reweigh_memory(t, saved_weights, saved_upright)
     t.evaluator.rescore_best()
     if memory is None:  # a checkpoint without its memory: gather transitions with the policy before updating
-        t.min_memory = max(c.batch_size, c.warm_up, min(c.resume_refill, c.buffer_size))
+        t.min_memory = max(c.batch_size, c.warm_up)
         print(f"resuming without the replay memory: {t.min_memory} transitions with the policy "
               "before updates continue")
     return int(saved["epoch"])

@@ -318,8 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="evaluate a saved agent deterministically",
                         description="Print mean ± std return of a saved agent over N episodes.")
-    ev.add_argument("run", type=given, help="run directory or checkpoint file")
-    ev.add_argument("--episodes", type=positive_int, default=10)
+    ev.add_argument("run", type=given, help="run directory, checkpoint or policy file")
+    ev.add_argument("--episodes", type=positive_int, default=10, help="default: 10")
     ev.add_argument("--checkpoint", choices=["latest", "best"],
                     help="which checkpoint of a run directory (default: latest)")
     ev.add_argument("--seed", type=seed_int, help="evaluation seed (default: the run's)")
@@ -340,8 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ren = sub.add_parser("render", help="record a saved agent to a GIF or MP4, headless",
                          description="One deterministic episode from a fresh env; prints its return and distance.")
-    ren.add_argument("run", type=given, help="run directory or checkpoint file")
-    ren.add_argument("--out", type=given, default="walk.gif", help="output file, .gif or .mp4 (default: walk.gif)")
+    ren.add_argument("run", type=given, help="run directory, checkpoint or policy file")
+    ren.add_argument("--out", type=given, default="render.gif", help="output file, .gif or .mp4 (default: render.gif)")
     ren.add_argument("--checkpoint", choices=["latest", "best"],
                      help="which checkpoint of a run directory (default: latest)")
     ren.add_argument("--seed", type=seed_int, help="episode seed (default: the run's)")
@@ -383,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Search SEARCH.json's space (base, set, space, trials, objective, pruner); "
                          "each trial is a run directory; the study lives in a database several machines may share.")
     tun.add_argument("search", type=given, help="search file, e.g. configs/search/ddpg-pendulum.json")
-    tun.add_argument("--trials", type=positive_int, help="trials to add to the study this time (default: the file's)")
+    tun.add_argument("--trials", type=positive_int, help="trials this call adds to the study (default: the file's)")
     tun.add_argument("--storage", type=given, metavar="URL", help="Optuna storage URL shared by every machine, e.g. "
                      "postgresql://user@host/db (default: sqlite:///OUT/study.db)")
     tun.add_argument("--out", type=given, help="where trial run directories go (default: runs/tune/NAME)")

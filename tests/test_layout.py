@@ -1,4 +1,4 @@
-"""The package's shape: its import graph has no cycle, and dependencies point one way (DESIGN.md): config ->
+"""The package's shape: its import graph has no cycle, and dependencies point one way: config ->
 envs + algorithms (with their fast kernels) -> training -> studies and the CLI."""
 
 import ast

@@ -8,7 +8,8 @@ import torch
 
 from arise import runtime
 from arise.cli import EXIT_USER_ERROR, main
-from arise.config import validate
+from arise.config import load, validate
+from arise.errors import ConfigError
 from arise.training.logs import read_csv
 from arise.training.run import resume, train
 from tests.resumption import kill_after_first_checkpoint, whole_and_split
@@ -382,8 +383,10 @@ def test_an_older_run_directory_resumes_or_says_in_one_line_what_changed(tmp_pat
     # the retired keys at their old defaults: the memory-less resume's remedies never acted in a run with its memory
     _as_written_by_an_older_arise(tmp_path / "off", {"resume_anchor": 10.0, "resume_anchor_tau": 1e-4,
                                                      "resume_anchor_updates": None, "resume_conservatism": 1.0,
-                                                     "critic_conservatism": 0.0, "training_episode_limit": 0})
+                                                     "critic_conservatism": 0.0, "training_episode_limit": 0,
+                                                     "clip_range_vf": None, "resume_refill": 10_000})
     assert load_agent(tmp_path / "off")[0].algorithm == "sac"  # its policies still load
+    assert load(tmp_path / "off" / "config.json").algorithm == "sac"  # and its config.json trains a new run
     assert resume(tmp_path / "off", ["epochs=4"]).history[-1]["step"] == 400
     _as_written_by_an_older_arise(tmp_path / "on", {"critic_conservatism": 1.0})
     assert main(["train", "--resume", str(tmp_path / "on"), "--set", "epochs=4"]) == EXIT_USER_ERROR
@@ -391,6 +394,8 @@ def test_an_older_run_directory_resumes_or_says_in_one_line_what_changed(tmp_pat
     assert len(err.strip().splitlines()) == 1 and "trained with critic_conservatism=1.0, which arise no longer " \
         "has" in err and "start a new run" in err
     assert load_agent(tmp_path / "on")[0].algorithm == "sac"
+    with pytest.raises(ConfigError, match=r"sets critic_conservatism=1.0, which arise no longer has: remove that key"):
+        load(tmp_path / "on" / "config.json")
     _as_written_by_an_older_arise(tmp_path / "mid-pull", {}, {"anchor_updates_left": 12})
     assert main(["train", "--resume", str(tmp_path / "mid-pull"), "--set", "epochs=4"]) == EXIT_USER_ERROR
     assert "held the policy near a trailing copy of itself (resume_anchor)" in capsys.readouterr().err

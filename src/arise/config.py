@@ -733,6 +733,10 @@ def load(path: str | Path | dict[str, Any] | None = None, overrides: list[str] |
         raise ConfigError("the config path is empty: give a preset name or a JSON file (None for the default preset)")
     elif path is None or isinstance(path, str | Path):
         values, source = read_json(path or DEFAULT_PRESET), str(path or f"preset {DEFAULT_PRESET}")
+        if retired := retired_in_effect(values):  # a run's config.json from an older arise
+            raise ConfigError(f"'{source}' sets {', '.join(retired)}, which arise no longer has: remove that key to "
+                              "train without it")
+        values = without_retired(values)
     else:
         raise ConfigError(f"a config is a preset name, a JSON file or a dict of config keys (got {path!r})")
     if isinstance(overrides, str | dict) or not all(isinstance(pair, str) for pair in overrides or []):

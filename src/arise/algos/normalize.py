@@ -2,7 +2,7 @@
 
 The replay memory keeps raw observations; they are normalised with the current statistics when
 acted on and when sampled, so old transitions never carry stale statistics. The statistics travel
-in the agent's state_dict, so checkpoints evaluate correctly (DESIGN pitfall 7).
+in the agent's state_dict, so checkpoints evaluate correctly.
 """
 
 from __future__ import annotations

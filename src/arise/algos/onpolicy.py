@@ -10,7 +10,7 @@ V(s_{t+1}) of the true next state (the final observation where an episode ended)
     delta_t = r_t + gamma * (1 - terminated_t) * V(s_{t+1}) - V(s_t)          eq. 10
     A_t     = delta_t + gamma * lambda * (1 - ended_t) * A_{t+1}             eq. 16, cut where an episode ends
 so a time limit (truncation) bootstraps from the value of its last state and a fall (termination) does not
-(DESIGN pitfall 1); the value net's targets are A_t + V(s_t), the TD(lambda) returns.
+(confusing the two is a classic bug); the value net's targets are A_t + V(s_t), the TD(lambda) returns.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Reward scaling for the on-policy loop (normalize_reward), as Stable-Baselines3's VecNormalize does it: each env's
 discounted return R <- gamma * R + r feeds a running variance, and rewards are divided by its std (not centred:
 a shifted reward would change what a fall costs), clipped to +-10. A return restarts where its episode ends. The
-statistics and the running returns are saved with each checkpoint (DESIGN pitfall 7)."""
+statistics and the running returns are saved with each checkpoint, so a resumed run scales as before."""
 
 from __future__ import annotations
 

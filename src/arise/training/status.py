@@ -99,6 +99,8 @@ def planned_steps(config: dict) -> int:
 def _target_line(saved: dict | None, target: float) -> str:
     """Whether best.pt meets target_return, as latest.pt (`saved`) records it."""
     progress = saved.get("progress") if saved is not None else None
+    if saved is not None and not isinstance(progress, dict):
+        return f"  target_return {target:g}: not recorded in {checkpoint.LATEST} (it has no progress record)"
     score = progress.get("best_eval") if isinstance(progress, dict) else None
     if not isinstance(score, int | float) or not math.isfinite(score):
         return f"  target_return {target:g}: no best.pt scored yet"

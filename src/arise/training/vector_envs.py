@@ -4,12 +4,12 @@ EpisodeRecorder that keeps, inside the sub-env (so in its own process with vecto
 - its episodes' returns, lengths, falls and body metrics (bodies.py), handed over after each rollout;
 - what replays its episode in progress: the env's generator before the episode's reset (or the reset's seed) and
   the actions since, so that a resumed run rebuilds each env's state exactly without pickling a simulator;
-- a guard against the NaN/inf a simulator may emit (DESIGN pitfall 8): such a step ends the episode as a time
+- a guard against the NaN/inf a simulator may emit: such a step ends the episode as a time
   limit would, at the last finite observation, with reward 0, and is counted;
 - the env's info, which it reads there: the loop gets only the vector env's own (final_obs).
 
 In SAME_STEP mode an episode's last step returns the next episode's first observation and its own last one in
-info["final_obs"]: every step of a rollout is a transition of one episode (DESIGN pitfall 2).
+info["final_obs"]: every step of a rollout is a transition of one episode, never one from a last state to a first.
 """
 
 from __future__ import annotations

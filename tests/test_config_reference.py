@@ -101,8 +101,9 @@ def test_a_name_like_no_preset_lists_them_all(capsys) -> None:
 
 
 # What the walking recipes add to SAC's presets (and the runs' bookkeeping they keep)
-RECIPE_KEYS = {"description", "seed", "epochs", "mirror_augmentation", "symmetry_loss", "reward_weights", "precision",
-               "save_buffer", "keep_policies", "eval_interval", "checkpoint_interval", "env_process"}
+RECIPE_KEYS = {"description", "seed", "epochs", "mirror_augmentation", "symmetry_loss", "reward_weights",
+               "upright_weight", "precision", "save_buffer", "keep_policies", "eval_interval", "checkpoint_interval",
+               "env_process"}
 
 
 @pytest.mark.parametrize("body", ["humanoid", "humanoid-mujoco"])
@@ -119,13 +120,15 @@ def test_the_walking_recipes_are_sacs_presets_with_their_levers(body: str) -> No
                                         .read_text())) <= RECIPE_KEYS
 
 
-def test_the_pybullet_recipe_weighs_components_its_body_reports() -> None:
+@pytest.mark.parametrize(("body", "weights", "upright"), [
+    ("humanoid", {"progress": 3, "joints_at_limit_cost": 5}, 0.0), ("humanoid-mujoco", {"forward": 2}, 1.0)])
+def test_the_walking_recipes_weigh_components_their_body_reports(body: str, weights: dict, upright: float) -> None:
     from arise.envs.bodies import component_names, make_probe
     from arise.envs.registry import make_env
 
-    weights = cfg.load("walk/humanoid").reward_weights
-    assert weights == {"progress": 3, "joints_at_limit_cost": 5}
-    env = make_env("humanoid")
+    recipe = cfg.load(f"walk/{body}")
+    assert recipe.reward_weights == weights and recipe.upright_weight == upright
+    env = make_env(body)
     try:
         assert set(weights) <= set(component_names(make_probe(env)))
     finally:

@@ -16,7 +16,7 @@ import itertools
 import json
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -138,6 +138,11 @@ def status(run_dir: Path, config: RunConfig) -> str:
     return "done" if finished else "partial"
 
 
+def cores_a_run(runs: Iterable[Run]) -> int:
+    """The cores the busiest of these runs takes: its threads, a run that leaves them to torch (0) counted as 1."""
+    return max(max(1, run.config.threads) for run in runs)
+
+
 def runs_in(directory: Path) -> list[Path]:
     """The run directories (those with a config.json) directly inside a directory, by name: a sweep's runs."""
     return sorted(path for path in directory.iterdir() if (path / "config.json").is_file()) if directory.is_dir() \
@@ -252,8 +257,7 @@ def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None, executo
     if executor is not None:
         outcomes = executor(study, sweep_dir.resolve(), workers)
     else:
-        # each worker's threads (0, torch's own choice, counted as 1), so that the workers share the cores
-        threads = max(max(1, run.config.threads) for run in study.runs)
+        threads = cores_a_run(study.runs)  # each worker's, so that the workers share the cores
         workers = workers or max(1, min(len(study.runs), (os.cpu_count() or 1) // threads))
         if workers == 1:
             ended = [_outcome(run, str(sweep_dir)) for run in study.runs]

@@ -13,7 +13,7 @@ import socket
 from pathlib import Path
 
 from arise.errors import AriseError
-from arise.studies.sweep import DIVERGED, Run, Study, execute, status
+from arise.studies.sweep import DIVERGED, Run, Study, cores_a_run, execute, status
 from arise.training.evaluation import Evaluation
 
 TUNE_DIR = "ray-tune"
@@ -66,7 +66,7 @@ def run_on_ray(study: Study, sweep_dir: Path, address: str, max_concurrent: int 
             raise AriseError(f"cannot join the Ray cluster at {address!r} ({error}); if it uses token "
                              "authentication, set RAY_AUTH_MODE=token and RAY_AUTH_TOKEN as on its nodes") from None
         trainable = tune.with_resources(tune.with_parameters(_trial, runs=pending, sweep_dir=str(sweep_dir)),
-                                        {"cpu": max(max(1, run.config.threads) for run in pending.values())})
+                                        {"cpu": cores_a_run(pending.values())})
         tuner = tune.Tuner(
             trainable,
             param_space={"run": tune.grid_search(list(pending))},

@@ -318,3 +318,9 @@ def test_target_return_waits_for_a_best_pt_that_does_not_fall(tmp_path) -> None:
 
     assert "target_return -1e+06: not yet (best.pt " in run_status(tmp_path / "r")
     assert run_status(tmp_path / "r").endswith(", some of its scored episodes fell)")
+    latest = tmp_path / "r" / "checkpoints" / "latest.pt"
+    payload = checkpoint.load(latest)
+    del payload["progress"]  # as a checkpoint written without its progress record
+    checkpoint.save({k: v for k, v in payload.items() if k != "format"}, latest)
+    assert run_status(tmp_path / "r").endswith("target_return -1e+06: not recorded in latest.pt (it has no progress "
+                                                "record)")

@@ -107,7 +107,7 @@ def test_a_name_like_no_preset_lists_them_all(capsys) -> None:
         capsys.readouterr().err
 
 
-# What the walking recipes add to SAC's presets (and the runs' bookkeeping they keep)
+# What the walking recipes add to their algorithm's presets (and the runs' bookkeeping they keep)
 RECIPE_KEYS = {"description", "seed", "epochs", "mirror_augmentation", "symmetry_loss", "reward_weights",
                "upright_weight", "precision", "save_buffer", "keep_policies", "eval_interval", "checkpoint_interval",
                "env_process"}
@@ -127,15 +127,29 @@ def test_the_walking_recipes_are_sacs_presets_with_their_levers(body: str) -> No
                                         .read_text())) <= RECIPE_KEYS
 
 
-@pytest.mark.parametrize(("body", "weights", "upright"), [
-    ("humanoid", {"progress": 3, "joints_at_limit_cost": 5}, 0.0), ("humanoid-mujoco", {"forward": 2}, 1.0)])
-def test_the_walking_recipes_weigh_components_their_body_reports(body: str, weights: dict, upright: float) -> None:
+@pytest.mark.parametrize("body", ["humanoid", "humanoid-mujoco"])
+def test_the_crossq_walking_recipes_are_crossqs_preset_with_the_sac_recipes_levers(body: str) -> None:
+    walk, crossq, sac_recipe = (cfg.load(name) for name in (f"walk/{body}-crossq", "crossq/humanoid-mujoco",
+                                                            f"walk/{body}"))
+    assert walk.env == body and walk.algorithm == "crossq"
+    assert walk.mirror_augmentation and walk.save_buffer and walk.keep_policies and walk.precision == "auto"
+    assert walk.reward_weights == sac_recipe.reward_weights and not walk.env_process
+    assert walk.symmetry_loss == 0  # SAC's lever alone
+    assert cfg.differing_keys(walk, crossq, RECIPE_KEYS | {"env"}) == set()
+    assert "docs/results.md" in walk.description
+
+
+@pytest.mark.parametrize(("recipe", "weights", "upright"), [
+    ("humanoid", {"progress": 3, "joints_at_limit_cost": 5}, 0.0), ("humanoid-mujoco", {"forward": 2}, 1.0),
+    ("humanoid-crossq", {"progress": 3, "joints_at_limit_cost": 5}, 0.5),
+    ("humanoid-mujoco-crossq", {"forward": 2}, 1.0)])
+def test_the_walking_recipes_weigh_components_their_body_reports(recipe: str, weights: dict, upright: float) -> None:
     from arise.envs.bodies import component_names, make_probe
     from arise.envs.registry import make_env
 
-    recipe = cfg.load(f"walk/{body}")
-    assert recipe.reward_weights == weights and recipe.upright_weight == upright
-    env = make_env(body)
+    config = cfg.load(f"walk/{recipe}")
+    assert config.reward_weights == weights and config.upright_weight == upright
+    env = make_env(config.env)
     try:
         assert set(weights) <= set(component_names(make_probe(env)))
     finally:

@@ -135,3 +135,17 @@ def test_every_body_has_a_valid_ddpg_preset() -> None:
     humanoid = read_json("ddpg/humanoid")
     same = [k for k in TABLE_1 if k not in ("device", "plot")]  # runs on the CPU, writes every plot
     assert {k: humanoid[k] for k in same} == {k: TABLE_1[k] for k in same}
+
+
+@pytest.mark.parametrize("kind", ["config", "study", "search"])
+def test_every_bundled_file_loads(kind: str) -> None:
+    """A preset, study or search that fails its schema fails at `arise train/sweep/tune`, not here: load them all."""
+    from arise.config import preset_names
+    from arise.studies.sweep import load_study
+    from arise.studies.tune import load_search
+
+    loader = {"config": load, "study": load_study, "search": load_search}[kind]
+    names = preset_names(kind)
+    assert names
+    for name in names:
+        loader(name)

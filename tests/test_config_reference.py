@@ -110,7 +110,7 @@ def test_a_name_like_no_preset_lists_them_all(capsys) -> None:
 # What the walking recipes add to their algorithm's presets (and the runs' bookkeeping they keep)
 RECIPE_KEYS = {"description", "seed", "epochs", "mirror_augmentation", "symmetry_loss", "reward_weights",
                "upright_weight", "precision", "save_buffer", "keep_policies", "eval_interval", "checkpoint_interval",
-               "env_process", "best_check_episodes"}
+               "env_process"}
 
 
 @pytest.mark.parametrize("body", ["humanoid", "humanoid-mujoco"])
@@ -136,7 +136,7 @@ def test_the_crossq_walking_recipes_are_crossqs_preset_with_the_sac_recipes_leve
     assert walk.reward_weights == sac_recipe.reward_weights and not walk.env_process
     assert walk.symmetry_loss == 0  # SAC's lever alone
     assert walk.best_check_episodes == 50  # target_return's stop as strict as the 50-episode pass test
-    assert cfg.differing_keys(walk, crossq, RECIPE_KEYS | {"env"}) == set()
+    assert cfg.differing_keys(walk, crossq, RECIPE_KEYS | {"env", "best_check_episodes"}) == set()
     assert "docs/results.md" in walk.description
 
 

@@ -76,3 +76,49 @@ def test_target_return_is_reached_by_a_best_pt_whose_scored_episodes_never_fell(
     assert alone.fall_free and reached(alone, 15)
     assert reached_in({"best_eval": 15.0, "best_fall_free": True}, 15) and not reached_in({"best_eval": 15.0}, 15)
     assert not reached_in({"best_eval": 15.0, "best_fall_free": True}, None)
+
+
+def test_with_best_max_falls_a_policy_within_it_beats_a_faster_one_that_falls_more() -> None:
+    choice = BestChoice(eval_episodes=2, check_episodes=2, seed=0, max_falls=1)
+    choice.judge(episodes(60, 60), Player(60, 60))
+    assert choice.score == 60 and choice.falls == 0
+    verdict = choice.judge(episodes(100, 100), lambda count, seed: fell(90, 90))  # both held-out episodes fall
+    assert not verdict.best and verdict.score == 95 and choice.score == 60  # a higher mean, 2 falls: beyond 1
+    one_fall = choice.judge(episodes(80, 80), lambda count, seed: Evaluation([*fell(70).episodes,
+                                                                               *episodes(70).episodes]))
+    assert one_fall.best and choice.score == 75 and choice.falls == 1  # within 1, the mean decides
+    fast = Player(500, 500)
+    assert not choice.judge(fell(500, 500), fast).best and fast.asked == []  # 2 falls already: not a candidate
+    mean_only = BestChoice(eval_episodes=2, check_episodes=2, seed=0)  # without the key the mean alone decides
+    mean_only.judge(episodes(60, 60), Player(60, 60))
+    assert mean_only.judge(episodes(100, 100), lambda count, seed: fell(90, 90)).best and mean_only.falls == 2
+
+
+def test_a_policy_beyond_best_max_falls_is_best_pt_until_one_within_it_comes() -> None:
+    choice = BestChoice(eval_episodes=1, check_episodes=0, seed=0, max_falls=0)
+    assert choice.judge(fell(30), Player()).best and choice.falls == 1  # the first is best.pt, whatever it does
+    assert choice.judge(fell(40), Player()).best  # both beyond: the mean decides
+    assert choice.judge(episodes(10), Player()).best and choice.score == 10  # within, below their means
+    assert not choice.judge(fell(1000), Player()).best
+
+
+def test_best_falls_are_kept_in_the_checkpoint_and_an_older_one_without_them_is_scored_again() -> None:
+    import pytest
+
+    choice = BestChoice(eval_episodes=1, check_episodes=1, seed=0, max_falls=1)
+    choice.judge(episodes(50), lambda count, seed: fell(40))
+    record = choice.record()
+    assert record == {"best_eval": 45.0, "best_scored_on": [1, 1], "best_fall_free": False, "best_falls": 1}
+    restored = BestChoice(eval_episodes=1, check_episodes=1, seed=0, max_falls=1)
+    restored.restore(record, [9, 9])
+    assert (restored.score, restored.scored_on, restored.falls, restored.stale) == (45.0, (1, 1), 1, False)
+    older = {key: value for key, value in record.items() if key != "best_falls"}
+    restored.restore(older, [9, 9])
+    assert restored.falls is None and restored.stale  # falls needed, not recorded: best.pt plays again
+    restored.max_falls = None
+    assert not restored.stale  # the mean alone needs no falls
+    line = restored.rescore(Player(20, 20))
+    assert restored.falls == 0 and "0 falls" in line
+    for bad in ({"best_falls": -1}, {"best_falls": 1.5}, {"best_eval": float("nan")}, {"best_scored_on": [1]}):
+        with pytest.raises(ValueError):
+            restored.restore({**record, **bad}, [1, 1])

@@ -23,7 +23,7 @@ def test_every_key_is_in_one_group_table_1_first_as_the_report_names_them() -> N
     grouped = [key for group in cfg.GROUPS for key in group.model_fields]
     assert grouped == list(cfg.RunConfig.model_fields)  # each key once, config.json in the groups' order
     assert list(cfg.Table1Keys.model_fields) == list(TABLE_1)  # the report's order, its names
-    assert len(grouped) == 94 and sum(map(cfg.is_advanced, grouped)) == 28
+    assert len(grouped) == 95 and sum(map(cfg.is_advanced, grouped)) == 28
 
 
 def test_which_algorithms_read_a_key_comes_from_its_group_or_its_own_mark() -> None:
@@ -136,7 +136,8 @@ def test_the_crossq_walking_recipes_are_crossqs_preset_with_the_sac_recipes_leve
     assert walk.reward_weights == sac_recipe.reward_weights and not walk.env_process
     assert walk.symmetry_loss == 0  # SAC's lever alone
     assert walk.best_check_episodes == 50  # target_return's stop as strict as the 50-episode pass test
-    assert cfg.differing_keys(walk, crossq, RECIPE_KEYS | {"env", "best_check_episodes"}) == set()
+    assert walk.best_max_falls == 1  # as the pass test allows: a faster policy that falls more is not best.pt
+    assert cfg.differing_keys(walk, crossq, RECIPE_KEYS | {"env", "best_check_episodes", "best_max_falls"}) == set()
     assert "docs/results.md" in walk.description
 
 

@@ -310,10 +310,12 @@ def test_target_return_ends_the_run_once_best_pt_reaches_it_without_a_fall(tmp_p
 def test_target_return_waits_for_a_best_pt_that_does_not_fall(tmp_path) -> None:
     from arise.training import checkpoint
 
-    config = validate({**TINY, "env": "humanoid", "epochs": 2, "steps": 50, "warm_up": 20, "target_return": -1e6})
+    config = validate({**TINY, "env": "humanoid", "epochs": 2, "steps": 50, "warm_up": 20, "target_return": -1e6,
+                       "best_max_falls": 0})
     train(config, tmp_path, "r")  # an untrained humanoid falls in every episode
     assert checkpoint.load(tmp_path / "r")["epoch"] == 2
-    assert checkpoint.load(tmp_path / "r")["progress"]["best_fall_free"] is False
+    progress = checkpoint.load(tmp_path / "r")["progress"]
+    assert progress["best_fall_free"] is False and progress["best_falls"] == TINY["eval_episodes"]
     from arise.training.status import run_status
 
     assert "target_return -1e+06: not yet (best.pt " in run_status(tmp_path / "r")

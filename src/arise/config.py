@@ -381,6 +381,10 @@ class EvaluationKeys(Group):
                                      "that an evaluation beating best.pt plays too; best.pt is then the policy with "
                                      "the highest mean over both, so that it is not chosen on the luck of one seed "
                                      "set. 0: chosen on the evaluation alone.")
+    best_max_falls: int | None = Field(None, ge=0, description="Falls first in best.pt's choice: a policy that fell "
+                                       "in at most this many of the episodes it is scored on (the evaluation's and "
+                                       "held-out ones) beats one that fell in more, whatever their means; the mean "
+                                       "decides between two on the same side. null: the mean alone decides.")
     checkpoint_interval: int = Field(10, ge=1, description="Epochs between checkpoints.")
     save_buffer: bool = Field(False, description="Store the replay memory with each latest checkpoint (in "
                               "checkpoints/memory.pt), so that --resume continues exactly (large: 2 x obs_dim x "

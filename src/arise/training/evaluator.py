@@ -34,7 +34,8 @@ def mean_by_key(records: list[dict[str, float]]) -> dict[str, float]:
 class Evaluator:
     def __init__(self, config: RunConfig, run_dir: Path) -> None:
         self.config, self.run_dir = config, run_dir
-        self.best = BestChoice(config.eval_episodes, config.best_check_episodes, config.seed)
+        self.best = BestChoice(config.eval_episodes, config.best_check_episodes, config.seed,
+                               config.best_max_falls)
 
     def play(self, agent: Algorithm, episodes: int, seed: int) -> Evaluation:
         """`episodes` deterministic episodes of `agent` from `seed` on."""

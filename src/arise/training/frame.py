@@ -176,9 +176,7 @@ class RunFrame:
         return {
             "config": self.config.model_dump(), "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "agent": agent_state, "epoch": epoch, "step": self.step, "episodes": self.episodes,
-            "progress": {"best_eval": self.evaluator.best.score, "best_scored_on": list(self.evaluator.best.scored_on),
-                         "best_fall_free": self.evaluator.best.fall_free,
-                         "recent_returns": list(self.recent_returns),
+            "progress": {**self.evaluator.best.record(), "recent_returns": list(self.recent_returns),
                          "elapsed_s": self.elapsed_s(),
                          "nonfinite": nonfinite, "nonfinite_logged": self.nonfinite_logged,
                          "threads": self.threads.threads},

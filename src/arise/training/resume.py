@@ -26,7 +26,8 @@ from arise.training.state import Trainer
 # What a resume may change that leaves what a run learns alone, so that sweeps and seed bands ignore it too:
 # precision is arithmetic, and the tolerances and the time budget change what is learnt only where they stop it
 RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "best_check_episodes",
-                         "checkpoint_interval", "threads", "save_buffer", "keep_policies", "description",
+                         "best_max_falls", "checkpoint_interval", "threads", "save_buffer", "keep_policies",
+                         "description",
                          "precision", "max_nonfinite", "critic_loss_limit", "max_hours",
                          "target_return"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ

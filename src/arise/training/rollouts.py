@@ -24,7 +24,7 @@ import torch
 
 from arise.algos import OnPolicyAlgorithm, make_algorithm
 from arise.algos.onpolicy import Rollout, gae
-from arise.config import RunConfig, is_whole_number
+from arise.config import RunConfig
 from arise.errors import CheckpointError, SimulatorError
 from arise.training import checkpoint
 from arise.training.build import load_agent_weights
@@ -197,13 +197,9 @@ class OnPolicyTrainer(RunFrame):
 
     def _restore_counters(self, saved: dict[str, Any]) -> tuple[list[dict[str, Any]], np.ndarray]:
         """Counters, progress, generators and the reward scaler; returns the envs' replays and observations."""
-        progress, rng, best = saved["progress"], saved["rng"], self.evaluator.best
-        self.step, self.episodes, best.score = saved["step"], saved["episodes"], float(progress["best_eval"])
-        scored_on = progress["best_scored_on"]
-        if not (len(scored_on) == 2 and all(is_whole_number(n) for n in scored_on)):
-            raise ValueError(f"best_scored_on {scored_on!r} is not two episode counts")
-        best.scored_on = (int(scored_on[0]), int(scored_on[1]))
-        best.fall_free = progress.get("best_fall_free") is True
+        progress, rng = saved["progress"], saved["rng"]
+        self.step, self.episodes = saved["step"], saved["episodes"]
+        self.evaluator.best.restore(progress, progress["best_scored_on"])  # written by every on-policy checkpoint
         self.recent_returns.extend(float(value) for value in progress["recent_returns"])
         self.elapsed_before = float(progress["elapsed_s"])
         self.nonfinite, self.nonfinite_logged = int(progress["nonfinite"]), int(progress["nonfinite_logged"])

@@ -3,8 +3,8 @@ counters, progress and random generators are written there and read back.
 
     config, obs_dim, act_dim, agent            what acting reads (checkpoint.ACTING_KEYS)
     epoch, step, episodes                      where the run stands
-    progress: best_eval, best_scored_on, best_fall_free, recent_returns, elapsed_s, nonfinite, nonfinite_logged,
-              critic_losses, threads (torch's, which a resume keeps)
+    progress: best_eval, best_scored_on, best_fall_free, best_falls, recent_returns, elapsed_s, nonfinite,
+              nonfinite_logged, critic_losses, threads (torch's, which a resume keeps)
     rng: torch, action_space, episode_start (the env's generator before the episode's reset, its seed, whether it
          was done), cuda on a GPU
     memory_step                                the step of the replay memory saved beside it (memory.pt), if any
@@ -12,7 +12,6 @@ counters, progress and random generators are written there and read back.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from contextlib import AbstractContextManager
 from pathlib import Path
@@ -21,7 +20,7 @@ from typing import Any, Protocol
 import torch
 
 from arise.algos import Algorithm
-from arise.config import RunConfig, is_whole_number
+from arise.config import RunConfig
 from arise.envs.bodies import EpisodeTracker
 from arise.envs.registry import NonFiniteGuard
 from arise.errors import CheckpointError
@@ -97,19 +96,11 @@ def restore_counters(trainer: Trainer, saved: dict[str, Any]) -> dict[str, Any]:
     KeyError/TypeError/ValueError where one is missing or of the wrong kind."""
     t = trainer
     progress = saved["progress"]  # the counters are whole numbers: the resume checked them
-    best_eval = progress["best_eval"]
-    if not isinstance(best_eval, int | float) or math.isnan(best_eval):
-        raise ValueError(f"best_eval {best_eval!r} is not a return")
-    best = t.evaluator.best
-    t.step, t.episodes, best.score = saved["step"], saved["episodes"], float(best_eval)
+    t.step, t.episodes = saved["step"], saved["episodes"]
     # checkpoints before the record: the settings in force when they were written (a resume that had turned
     # best_check_episodes on kept the evaluation-only score: such a best.pt is not scored again)
     config = saved["config"]
-    scored_on = progress.get("best_scored_on") or [config["eval_episodes"], config.get("best_check_episodes", 0)]
-    if not (isinstance(scored_on, list) and len(scored_on) == 2 and all(is_whole_number(n) for n in scored_on)):
-        raise ValueError(f"best_scored_on {scored_on!r} is not two episode counts")
-    best.scored_on = (int(scored_on[0]), int(scored_on[1]))
-    best.fall_free = progress.get("best_fall_free") is True  # an older checkpoint's best.pt: not known fall-free
+    t.evaluator.best.restore(progress, [config["eval_episodes"], config.get("best_check_episodes", 0)])
     t.recent_returns.extend(float(value) for value in progress["recent_returns"])
     t.elapsed_before = float(progress["elapsed_s"])
     # max_nonfinite holds for the whole run (checkpoints before these counts were saved: from zero)

@@ -56,6 +56,20 @@ def test_a_study_that_moves_its_runs_end_resumes_them_to_the_new_one(tmp_path) -
     assert read_csv(sweep / "base,seed=0" / "metrics.csv")["step"] == [50, 100, 150]
 
 
+def test_a_partial_run_resumes_with_the_bookkeeping_the_study_changed(tmp_path) -> None:
+    from arise.training import checkpoint
+
+    sweep = tmp_path / "sweep"
+    run_sweep(load_study(write_study(tmp_path, set=TINY)), sweep, workers=1)
+    changed = load_study(write_study(tmp_path, set={**TINY, "epochs": 3, "best_check_episodes": 2,
+                                                    "best_max_falls": 0, "plot": "all"}))
+    assert run_sweep(changed, sweep, workers=1) == {"base,seed=0": "resumed"}
+    trained = json.loads((sweep / "base,seed=0" / "config.json").read_text())
+    assert (trained["epochs"], trained["best_check_episodes"], trained["best_max_falls"]) == (3, 2, 0)
+    assert trained["plot"] == "none"  # a sweep's runs leave plots to `arise plot`
+    assert checkpoint.load(sweep / "base,seed=0")["progress"]["best_scored_on"] == [1, 2]  # best.pt scored anew
+
+
 def test_bad_studies_fail_before_running(tmp_path) -> None:
     with pytest.raises(ConfigError, match="unknown key 'batchsize'; did you mean 'batch_size'"):
         load_study(write_study(tmp_path, grid={"batchsize": [8]}))

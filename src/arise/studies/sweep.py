@@ -223,9 +223,7 @@ def execute(run: Run, sweep_dir: str, on_evaluation: EvaluationCallback | None =
         if state == "diverged":
             return "diverged"
         if state == "partial":  # the study may have grown, or moved the run's end (status judged it so)
-            ends = {"epochs": run.config.epochs, "max_hours": run.config.max_hours,
-                    "target_return": run.config.target_return}
-            resume(run_dir, [f"{key}={json.dumps(value)}" for key, value in ends.items()], on_evaluation)
+            resume(run_dir, resume_overrides(run_dir, run.config), on_evaluation)
             return "resumed"
         train(run.config.model_copy(update={"plot": "none"}), Path(sweep_dir), run.name, on_evaluation)
     except DivergedError as error:  # a result of this configuration, not a fault: the sweep goes on
@@ -234,6 +232,23 @@ def execute(run: Run, sweep_dir: str, on_evaluation: EvaluationCallback | None =
     except RunBusyError:  # another sweep of the same directory trains it now: its outcome is that one's
         return "busy"
     return "trained"
+
+
+def resume_overrides(run_dir: Path, config: RunConfig) -> list[str]:
+    """The --set values that resume a partial run as the study now gives it: its ends (epochs, max_hours,
+    target_return), and every other bookkeeping key the study has changed since the run was trained (such as
+    best_check_episodes), but plot, which a sweep's runs leave to `arise plot`."""
+    from arise.training.resume import RESUMABLE_BOOKKEEPING
+
+    ends = ["epochs", "max_hours", "target_return"]
+    try:
+        trained = validate(without_retired(read_json(run_dir / "config.json")), source=f"{run_dir}/config.json")
+    except ConfigError:  # the resume's own checks name what is wrong with the file
+        trained = config
+    values = config.model_dump(mode="json")
+    keys = ends + sorted(key for key in RESUMABLE_BOOKKEEPING - {*ends, "plot"}
+                         if getattr(trained, key) != getattr(config, key))
+    return [f"{key}={json.dumps(values[key])}" for key in keys]
 
 
 def _outcome(run: Run, sweep_dir: str) -> tuple[str, str]:

@@ -301,6 +301,7 @@ def test_target_return_ends_the_run_once_best_pt_reaches_it_without_a_fall(tmp_p
     from arise.training.status import run_status
 
     assert "target_return -1e+06: reached (best.pt " in run_status(run)
+    assert "h to go" not in run_status(run)  # its epochs left are never trained
     with pytest.raises(ConfigError, match=r"has reached its target_return -1e\+06 .* or null, to train on"):
         resume(run)
     resume(run, ["target_return=null"])  # lifted: on to its epochs

@@ -74,18 +74,20 @@ def run_status(run_dir: Path) -> str:
         raise AriseError(f"'{run_dir / 'config.json'}' has no valid {', '.join(missing)}: the run's config is damaged")
     total = planned_steps(config)
     lines = [f"{config['algorithm']} on {config['env']} ({run_dir})"]
+    latest = run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST
+    # mmap: old checkpoints may hold gigabytes of memory inline
+    saved = checkpoint.load(latest, mmap=True, needs=("step",)) if latest.is_file() else None
+    target = config.get("target_return")
+    ended = saved is not None and isinstance(target, int | float) and reached_in(saved.get("progress"), target)
     metrics = read_csv(metrics_path) if metrics_path.is_file() else {}
     if metrics:
         budget = config.get("max_hours") or 0.0
         lines += _progress_lines(metrics, metrics_path, total, _best_step(run_dir),
-                                 float(budget) if isinstance(budget, int | float) else 0.0)
+                                 float(budget) if isinstance(budget, int | float) else 0.0, ended)
     else:
         lines.append("  no epoch logged yet")
-    latest = run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST
-    # mmap: old checkpoints may hold gigabytes of memory inline
-    saved = checkpoint.load(latest, mmap=True, needs=("step",)) if latest.is_file() else None
     lines.append(_checkpoint_line(run_dir, saved))
-    if isinstance(target := config.get("target_return"), int | float):
+    if isinstance(target, int | float):
         lines.append(_target_line(saved, float(target)))
     return "\n".join(lines)
 
@@ -125,15 +127,15 @@ def _best_step(run_dir: Path) -> int | None:
 
 
 def _progress_lines(metrics: dict[str, list[float]], metrics_path: Path, total: int,
-                    best_step: int | None, max_hours: float = 0.0) -> list[str]:
-    """Progress and speed (against max_hours too, where the run has that budget), then the last evaluation and
-    best.pt's (the highest where best.pt is not logged)."""
+                    best_step: int | None, max_hours: float = 0.0, ended: bool = False) -> list[str]:
+    """Progress and speed (against max_hours too, where the run has that budget; nothing to go where it `ended` at
+    its target_return), then the last evaluation and best.pt's (the highest where best.pt is not logged)."""
     if not {"step", "time/elapsed_s", "time/sps"} <= metrics.keys():
         raise AriseError(f"'{metrics_path}' lacks the step and time/* columns: it is not an arise metrics file")
     step, elapsed = metrics["step"][-1], metrics["time/elapsed_s"][-1]
     recent = [v for v in metrics["time/sps"][-RECENT_EPOCHS:] if not math.isnan(v)]
     sps = sum(recent) / len(recent) if recent else math.nan
-    left = (total - step) / sps / 3600 if sps > 0 and step < total else 0.0
+    left = (total - step) / sps / 3600 if sps > 0 and step < total and not ended else 0.0
     budget = ""
     if max_hours > 0:
         left, budget = min(left, max(0.0, max_hours - elapsed / 3600)), f" of its {max_hours:g} h budget"

@@ -304,8 +304,30 @@ def test_target_return_ends_the_run_once_best_pt_reaches_it_without_a_fall(tmp_p
     assert "h to go" not in run_status(run)  # its epochs left are never trained
     with pytest.raises(ConfigError, match=r"has reached its target_return -1e\+06 .* or null, to train on"):
         resume(run)
+    capsys.readouterr()
+    with pytest.raises(ConfigError, match=r"has reached its target_return -1e\+06"):  # scored again: still met
+        resume(run, ["best_check_episodes=2"])
+    assert "best.pt scored again on 1 evaluation and 2 held-out episodes" in capsys.readouterr().out
     resume(run, ["target_return=null"])  # lifted: on to its epochs
     assert len(read_csv(run / "metrics.csv")["step"]) == 4 and checkpoint.load(run)["epoch"] == 4
+
+
+def test_a_resume_that_scores_best_pt_again_trains_on_where_it_no_longer_meets_target_return(tmp_path) -> None:
+    from arise.training import checkpoint
+    from arise.training.run import resume
+
+    config = validate({**TINY, "env": "humanoid", "epochs": 2, "steps": 50, "warm_up": 20, "target_return": -1e6})
+    run = train(config, tmp_path, "r").run_dir  # an untrained humanoid falls in every episode
+    latest = run / "checkpoints" / "latest.pt"
+    payload = checkpoint.load(latest)
+    payload["progress"]["best_fall_free"] = True  # as if its scored episodes had not fallen: the target met
+    checkpoint.save({k: v for k, v in payload.items() if k != "format"}, latest)
+    with pytest.raises(ConfigError, match="has reached its target_return"):
+        resume(run, ["epochs=3"])
+    resume(run, ["epochs=3", "best_check_episodes=1"])  # scored again: it falls, so training goes on
+    progress = checkpoint.load(run)["progress"]
+    assert checkpoint.load(run)["epoch"] == 3 and progress["best_fall_free"] is False
+    assert progress["best_scored_on"] == [TINY["eval_episodes"], 1]
 
 
 def test_target_return_waits_for_a_best_pt_that_does_not_fall(tmp_path) -> None:

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from arise.config import is_whole_number
-from arise.errors import SimulatorError
+from arise.errors import ConfigError, SimulatorError
 from arise.training.evaluation import Evaluation
 
 # Plays (episodes, first seed) of one policy deterministically, as `arise evaluate --episodes --seed` does
@@ -54,6 +54,12 @@ def reached(best: BestChoice, target: float | None) -> bool:
 def reached_in(progress: object, target: float | None) -> bool:
     """reached() from a checkpoint's progress (one written before best_fall_free was recorded: not reached)."""
     return isinstance(progress, dict) and meets(progress.get("best_eval"), progress.get("best_fall_free"), target)
+
+
+def reached_error(run_dir: object, target: float, score: float) -> ConfigError:
+    """Why a run that has met its target_return does not resume."""
+    return ConfigError(f"{run_dir} has reached its target_return {target:g} (best.pt scores {score:.1f} with no "
+                       "falls): give --set target_return=R with a higher R, or null, to train on")
 
 
 @dataclass

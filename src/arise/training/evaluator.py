@@ -17,7 +17,7 @@ from arise.envs.bodies import EpisodeTracker, make_probe
 from arise.envs.registry import make_env
 from arise.errors import AriseError, SimulatorError
 from arise.training import checkpoint
-from arise.training.best import BestChoice, Verdict
+from arise.training.best import BestChoice, Verdict, reached, reached_error
 from arise.training.evaluation import Evaluation, evaluate
 from arise.training.policy import load_agent, policy_payload
 
@@ -84,7 +84,8 @@ class Evaluator:
 
     def rescore_best(self) -> None:
         """Where a resume scores candidates on other episodes than best.pt's score is over, best.pt plays them
-        now, so the next candidates meet it on the same footing."""
+        now, so the next candidates meet it on the same footing; a ConfigError where it then meets target_return
+        (nothing is left to train: the resume checked it on the old score)."""
         path = self.run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.BEST
         if not self.best.stale or not path.is_file():
             return
@@ -96,3 +97,5 @@ class Evaluator:
         except AriseError as error:  # a damaged best.pt, a simulator fault: best.pt keeps its score
             print(f"warning: best.pt cannot be scored again ({error}); the next candidates are measured against "
                   f"its recorded {self.best.score:.1f}")
+        if reached(self.best, self.config.target_return):
+            raise reached_error(self.run_dir, self.config.target_return, self.best.score)

@@ -19,7 +19,7 @@ from arise.config import (
 from arise.envs.bodies import stored_component_names
 from arise.errors import CheckpointError, ConfigError
 from arise.training import checkpoint, state
-from arise.training.best import reached_in
+from arise.training.best import BestChoice, reached_error, reached_in
 from arise.training.build import new_memory, stored_weights
 from arise.training.state import Trainer
 
@@ -81,11 +81,21 @@ def resumable(run_dir: Path, config_path: Path, overrides: list[str] | None) -> 
     if config.epochs <= (done := saved["epoch"]):
         raise ConfigError(f"{run_dir} has trained {done} epochs (its checkpoint's); give --set epochs=N with "
                           f"N > {done} to train on")
-    if reached_in(saved["progress"], config.target_return):
-        raise ConfigError(f"{run_dir} has reached its target_return {config.target_return:g} (best.pt scores "
-                          f"{saved['progress']['best_eval']:.1f} with no falls): give --set target_return=R with a "
-                          "higher R, or null, to train on")
+    if reached_in(saved["progress"], config.target_return) and not rescored(saved, config, trained):
+        raise reached_error(run_dir, config.target_return, saved["progress"]["best_eval"])
     return config, saved
+
+
+def rescored(saved: dict[str, Any], config: RunConfig, trained: RunConfig) -> bool:
+    """Whether the resume scores best.pt again (on the episodes candidates now get: Evaluator.rescore_best), so
+    that the checkpoint's record of it no longer decides target_return."""
+    best = BestChoice(config.eval_episodes, config.best_check_episodes, config.seed, config.best_max_falls)
+    try:
+        best.restore(saved["progress"], [trained.eval_episodes, trained.best_check_episodes])
+    except (KeyError, TypeError, ValueError):  # restore_counters names what is damaged
+        return False
+    return best.stale
+
 
 
 def overrides_touch(overrides: list[str] | None, keys: set[str]) -> bool:

@@ -27,8 +27,7 @@ from arise.training.state import Trainer
 # precision is arithmetic, and the tolerances and the time budget change what is learnt only where they stop it
 RESUMABLE_BOOKKEEPING = {"epochs", "plot", "render", "eval_interval", "eval_episodes", "best_check_episodes",
                          "best_max_falls", "checkpoint_interval", "threads", "save_buffer", "keep_policies",
-                         "description",
-                         "precision", "max_nonfinite", "critic_loss_limit", "max_hours",
+                         "description", "precision", "max_nonfinite", "critic_loss_limit", "max_hours",
                          "target_return"}
 # ... and what it may change that does change what is learnt, from the resume on: runs differing in it differ
 # (the learning rates are set afresh every epoch, so a resume may lower them to settle a long run)
@@ -95,7 +94,6 @@ def rescored(saved: dict[str, Any], config: RunConfig, trained: RunConfig) -> bo
     except (KeyError, TypeError, ValueError):  # restore_counters names what is damaged
         return False
     return best.stale
-
 
 
 def overrides_touch(overrides: list[str] | None, keys: set[str]) -> bool:

@@ -47,6 +47,47 @@ def test_batch_renorm_is_batch_norm_in_its_warm_up_then_corrects_towards_the_run
     torch.testing.assert_close(layer(x), (x - layer.running_mean) / (layer.running_var + 1e-3).sqrt())
 
 
+def reference_renorm(layer: BatchRenorm, x: torch.Tensor, corrected: bool, running: bool) -> torch.Tensor:
+    """Ioffe's batch renormalisation step by step, on `layer`'s statistics as they stand (not moved)."""
+    running_std = (layer.running_var + 1e-3).sqrt()
+    if running:
+        return (x - layer.running_mean) / running_std * layer.scale + layer.shift
+    mean, std = x.mean(0), (x.var(0) + 1e-3).sqrt()
+    normalised = (x - mean) / std
+    if corrected:
+        r = (std / running_std).detach().clamp(1 / 3, 3)
+        d = ((mean - layer.running_mean) / running_std).detach().clamp(-5, 5)
+        normalised = normalised * r + d
+    return normalised * layer.scale + layer.shift
+
+
+@pytest.mark.parametrize("mode", ["warm-up", "corrected", "running"])
+def test_batch_renorm_with_a_learnt_scale_and_shift_matches_the_step_by_step_form_and_its_gradients(mode) -> None:
+    torch.manual_seed(1)
+    layer = BatchRenorm(6, warm_up=0 if mode == "corrected" else 10)
+    with torch.no_grad():
+        layer.scale.uniform_(0.5, 2.0)
+        layer.shift.normal_()
+        layer.running_mean.normal_()
+        layer.running_var.uniform_(0.5, 4.0)
+        layer.passes.fill_(1)
+    layer.train(mode != "running")
+    x = torch.randn(64, 6) * 2 + 1
+    outputs, gradients, before = [], [], {key: value.clone() for key, value in layer.state_dict().items()}
+    for form in ("reference", "layer"):  # the layer's pass moves its running statistics: the reference's first
+        for parameter in layer.parameters():
+            parameter.grad = None
+        y = x.clone().requires_grad_(True)
+        out = layer(y) if form == "layer" else reference_renorm(layer, y, mode == "corrected", mode == "running")
+        (out * torch.linspace(-1, 1, 6)).square().sum().backward()
+        outputs.append(out.detach())
+        gradients.append([y.grad, layer.scale.grad.clone(), layer.shift.grad.clone()])
+    assert all(torch.equal(value, layer.state_dict()[key]) for key, value in before.items()) == (mode == "running")
+    torch.testing.assert_close(outputs[0], outputs[1])
+    for got, expected in zip(*gradients, strict=True):
+        torch.testing.assert_close(got, expected)
+
+
 def test_the_critics_normalise_the_joined_batch_of_now_and_next() -> None:
     agent = CrossQ(validate(SMALL), OBS, ACT, seed=0)
     batch = random_batch(8, 1)  # next states 3 higher than the states

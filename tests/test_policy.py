@@ -72,7 +72,7 @@ def test_export_never_overwrites_a_checkpoint(tmp_path, capsys) -> None:
     shipped_copy = tmp_path / "humanoid-mujoco.pt"
     shipped_copy.write_bytes(shipped("humanoid-mujoco").read_bytes())
     assert main(["export", str(run), "--out", str(shipped_copy)]) == EXIT_USER_ERROR  # a slip of --out
-    assert ("is a policy for sac on humanoid-mujoco, this one is ddpg on pendulum: it was left as it is"
+    assert ("is a policy for crossq on humanoid-mujoco, this one is ddpg on pendulum: it was left as it is"
             in capsys.readouterr().err)
     assert shipped_copy.read_bytes() == shipped("humanoid-mujoco").read_bytes()
 
@@ -126,12 +126,14 @@ def three_evaluation_episodes(policy: Path) -> Evaluation:
         env.close()
 
 
-def test_shipped_humanoid_policy_stays_up_far_longer_than_random_actions() -> None:
-    """Random actions fall after ~25 steps on Humanoid-v5; the shipped policy stays up the whole
-    1000-step episode, and walks: >= 6000 is the walking threshold."""
+def test_shipped_humanoid_policy_walks_upright_where_random_actions_fall() -> None:
+    """Random actions fall after ~25 steps on Humanoid-v5; the shipped policy (CrossQ seed 32 at 175k steps) stays
+    up the whole 1000-step episode and walks: >= 6000 is the walking threshold, 7,970 ± 5 and 40.4 m on these three,
+    its torso 16 degrees from vertical on average (the SAC policy shipped before it walked folded ~60 degrees)."""
     result = three_evaluation_episodes(shipped("humanoid-mujoco"))
-    assert result.mean_length == 1000 and result.mean >= 6000  # walking; shipped at 875k steps: 6,430 here
-    assert result.mean_metric("distance") >= 20.0  # 22.8 m here; the policy shipped before it walked 18.9 m
+    assert result.mean_length == 1000 and result.mean >= 7000
+    assert result.mean_metric("distance") >= 35.0
+    assert result.mean_metric("torso_tilt_mean_deg") <= 20.0  # upright: within 20 degrees of vertical
 
 
 def test_shipped_pybullet_humanoid_policy_walks_forward() -> None:

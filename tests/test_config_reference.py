@@ -143,7 +143,7 @@ def test_the_crossq_walking_recipes_are_crossqs_preset_with_the_sac_recipes_leve
 
 @pytest.mark.parametrize(("recipe", "weights", "upright"), [
     ("humanoid", {"progress": 3, "joints_at_limit_cost": 5}, 0.0), ("humanoid-mujoco", {"forward": 2}, 1.0),
-    ("humanoid-crossq", {"progress": 3, "joints_at_limit_cost": 5}, 1.0),
+    ("humanoid-crossq", {"progress": 3, "joints_at_limit_cost": 5}, 0.0),
     ("humanoid-mujoco-crossq", {"forward": 2}, 1.0)])
 def test_the_walking_recipes_weigh_components_their_body_reports(recipe: str, weights: dict, upright: float) -> None:
     from arise.envs.bodies import component_names, make_probe

@@ -88,3 +88,20 @@ def test_held_out_episodes_are_best_pts_as_arise_evaluate_plays_them_and_never_t
     assert main(["milestones", str(run), "--episodes", "5", "--seed", "3"]) == EXIT_USER_ERROR
     err = capsys.readouterr().err
     assert f"--seed 3 replays episodes '{run}' evaluated on (reset seeds 10005-10007): give a --seed past 7" in err
+
+
+def test_a_sweeps_run_that_has_not_evaluated_yet_is_left_out_and_named(tmp_path, capsys) -> None:
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    write_run(sweep / "base,seed=1", EVALUATIONS)
+    write_run(sweep / "base,seed=2", [])  # just started: one epoch logged, no evaluation
+    assert main(["milestones", str(sweep)]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0] == "base,seed=2: not evaluated yet, left out"
+    assert "| base,seed=1 | 7 |" in out and "| base,seed=2 |" not in out
+    assert main(["milestones", str(sweep / "base,seed=2")]) == EXIT_USER_ERROR  # named alone, it must have
+    assert "has not evaluated yet" in capsys.readouterr().err
+    (sweep / "base,seed=1" / "metrics.csv").unlink()
+    (sweep / "base,seed=1" / "metrics.csv").write_text("epoch,step,time/elapsed_s,eval/mean_return,eval/falls\n")
+    assert main(["milestones", str(sweep)]) == EXIT_USER_ERROR
+    assert f"no run in {sweep} has evaluated yet" in capsys.readouterr().err

@@ -129,10 +129,20 @@ def _evaluate(args: argparse.Namespace) -> None:
 
 
 def _milestones(args: argparse.Namespace) -> None:
-    from arise.studies.milestones import check_held_out, run_milestones, table
+    from arise.studies.milestones import NotEvaluatedError, check_held_out, run_milestones, table
     from arise.studies.sweep import runs_named_by
 
-    runs = [run_milestones(run, args.threshold) for path in args.runs for run in runs_named_by(Path(path))]
+    runs = []
+    for path in map(Path, args.runs):
+        for run in runs_named_by(path):
+            try:
+                runs.append(run_milestones(run, args.threshold))
+            except NotEvaluatedError:
+                if run == path:  # a run given by name must have evaluated
+                    raise
+                print(f"{run.name}: not evaluated yet, left out")  # a sweep's run that has just started
+    if not runs:
+        raise AriseError(f"no run in {', '.join(args.runs)} has evaluated yet")
     held_out = None
     if args.episodes:
         for run in runs:  # every run's seeds checked before any plays

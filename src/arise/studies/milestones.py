@@ -68,11 +68,15 @@ class RunMilestones:
     last_hours: float
 
 
+class NotEvaluatedError(AriseError):
+    """A run with no evaluation logged yet (a sweep's run that has just started)."""
+
+
 def evaluation_points(run_dir: Path) -> tuple[list[EvaluationPoint], dict[str, list[float]]]:
     """The run's evaluations in order, and its metrics.csv columns."""
     columns = read_csv(run_dir / "metrics.csv")
     if not columns:
-        raise AriseError(f"'{run_dir / 'metrics.csv'}' has no epoch yet: give runs that have evaluated")
+        raise NotEvaluatedError(f"'{run_dir / 'metrics.csv'}' has no epoch yet: give runs that have evaluated")
     if missing := [key for key in ("time/elapsed_s", "eval/mean_return", "eval/falls") if key not in columns]:
         raise AriseError(f"'{run_dir / 'metrics.csv'}' has no {', '.join(missing)} column: it is not a metrics file "
                          "arise wrote, or its header is damaged")
@@ -82,7 +86,7 @@ def evaluation_points(run_dir: Path) -> tuple[list[EvaluationPoint], dict[str, l
                                                                 columns["eval/mean_return"], columns["eval/falls"],
                                                                 distances, strict=True) if not math.isnan(value)]
     if not points:
-        raise AriseError(f"'{run_dir}' has not evaluated yet: give runs that have (eval_interval > 0)")
+        raise NotEvaluatedError(f"'{run_dir}' has not evaluated yet: give runs that have (eval_interval > 0)")
     return points, columns
 
 

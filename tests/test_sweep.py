@@ -70,6 +70,24 @@ def test_a_partial_run_resumes_with_the_bookkeeping_the_study_changed(tmp_path) 
     assert checkpoint.load(sweep / "base,seed=0")["progress"]["best_scored_on"] == [1, 2]  # best.pt scored anew
 
 
+def test_a_studys_workers_is_its_default_and_the_command_line_overrides_it(tmp_path, monkeypatch) -> None:
+    import arise.studies.sweep as sweep_module
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("a pool of workers was started")
+
+    monkeypatch.setattr(sweep_module, "ProcessPoolExecutor", no_pool)
+    one_at_a_time = load_study(write_study(tmp_path, seeds=[0, 1], workers=1, set={**TINY, "epochs": 1}))
+    assert one_at_a_time.workers == 1
+    assert set(run_sweep(one_at_a_time, tmp_path / "sweep").values()) == {"trained"}  # in this process, in turn
+    with pytest.raises(AssertionError, match="a pool of workers was started"):
+        run_sweep(load_study(write_study(tmp_path, seeds=[2, 3], workers=1, set={**TINY, "epochs": 1})),
+                  tmp_path / "sweep", workers=2)
+    for bad in (0, 1.5, "2"):
+        with pytest.raises(ConfigError, match="workers must be a whole number >= 1"):
+            load_study(write_study(tmp_path, workers=bad))
+
+
 def test_bad_studies_fail_before_running(tmp_path) -> None:
     with pytest.raises(ConfigError, match="unknown key 'batchsize'; did you mean 'batch_size'"):
         load_study(write_study(tmp_path, grid={"batchsize": [8]}))

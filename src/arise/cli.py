@@ -383,8 +383,8 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("study", type=given, help="a bundled study by name (studies/batch-size) or a study file")
     swp.add_argument("--out", type=given, help="sweep directory (default: runs/sweeps/NAME)")
     swp.add_argument("--workers", type=positive_int,
-                     help="parallel runs (default: as many as the cores hold, a core for each of a run's threads; "
-                     "with --ray: as many as the cluster has CPUs)")
+                     help="parallel runs (default: the study's 'workers', else as many as the cores hold, a core "
+                     "for each of a run's threads; with --ray: as many as the cluster has CPUs)")
     swp.add_argument("--ray", metavar="ADDRESS", help="run the trials with Ray Tune on the cluster at ADDRESS "
                      "(HOST:PORT, or 'auto' for a local one); needs pip install 'arise[ray]'; the sweep directory "
                      "must be on a filesystem every node shares")

@@ -43,7 +43,7 @@ from arise.training.status import age, last_value, planned_steps
 if TYPE_CHECKING:
     from arise.training.frame import EvaluationCallback
 
-STUDY_KEYS = {"name", "base", "set", "grid", "seeds", "description"}
+STUDY_KEYS = {"name", "base", "set", "grid", "seeds", "workers", "description"}
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,7 @@ class Run:
 class Study:
     name: str
     runs: list[Run]
+    workers: int | None = None  # the most runs at once (a study meant to train beside another); None: the cores'
 
 
 DIVERGED = "DIVERGED"  # in a run directory: the agent diverged; the sweep counts the run as finished
@@ -75,6 +76,10 @@ def load_study(path: str | Path) -> Study:
     if "name" not in spec or "base" not in spec:
         raise ConfigError(f"{path}: a study needs 'name' and 'base' (a preset or config file)")
     check_plain_name(spec["name"], str(path))
+    workers = spec.get("workers")
+    if workers is not None and not (is_whole_number(workers) and workers >= 1):
+        raise ConfigError(f"{path}: workers must be a whole number >= 1, the most runs to train at once "
+                          f"(got {workers!r})")
     seeds = spec.get("seeds", [0])
     if is_whole_number(seeds) and seeds >= 1:
         seeds = list(range(seeds))
@@ -112,7 +117,7 @@ def load_study(path: str | Path) -> Study:
     if twice:  # one directory for two runs, and every summary and band counting it twice
         raise ConfigError(f"{path}: the grid gives the same run more than once ({', '.join(twice[:3])}); "
                           "give each value once")
-    return Study(spec["name"], runs)
+    return Study(spec["name"], runs, workers)
 
 
 def status(run_dir: Path, config: RunConfig) -> str:
@@ -276,10 +281,10 @@ def run_sweep(study: Study, sweep_dir: Path, workers: int | None = None, executo
             status(sweep_dir / run.name, run.config)
     errors: dict[str, str] = {}  # Ray's trials fail with their own summary (run_on_ray)
     if executor is not None:
-        outcomes = executor(study, sweep_dir.resolve(), workers)
+        outcomes = executor(study, sweep_dir.resolve(), workers or study.workers)
     else:
         threads = cores_a_run(study.runs)  # each worker's, so that the workers share the cores
-        workers = workers or max(1, min(len(study.runs), (os.cpu_count() or 1) // threads))
+        workers = workers or study.workers or max(1, min(len(study.runs), (os.cpu_count() or 1) // threads))
         if workers == 1:
             ended = [_outcome(run, str(sweep_dir)) for run in study.runs]
         else:

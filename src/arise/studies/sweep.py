@@ -182,15 +182,23 @@ def sweep_status(sweep_dir: Path) -> str:
     return "\n".join(lines)
 
 
+def _trained_config(run_dir: Path) -> RunConfig | None:
+    """The run directory's config.json, validated; None where it is unreadable (the checkpoint's and the resume's
+    own checks then name what is wrong with the directory)."""
+    try:
+        return validate(without_retired(read_json(run_dir / "config.json")), source=f"{run_dir}/config.json")
+    except ConfigError:
+        return None
+
+
 def _refuse_other_config(run_dir: Path, config: RunConfig) -> None:
     """A ConfigError where the run directory was trained with other learning settings than the study
     gives it now (the study was edited): its results would be filed under settings they never had."""
     from arise.training.resume import RESUMABLE_BOOKKEEPING
 
-    try:
-        trained = validate(without_retired(read_json(run_dir / "config.json")), source=f"{run_dir}/config.json")
-    except ConfigError:
-        return  # no readable config: the checkpoint's own checks judge the directory
+    trained = _trained_config(run_dir)
+    if trained is None:
+        return
     differ = sorted(differing_keys(trained, config, RESUMABLE_BOOKKEEPING))
     if differ:
         shown = ", ".join(f"{key}={getattr(trained, key)!r}" for key in differ[:3])
@@ -246,10 +254,7 @@ def resume_overrides(run_dir: Path, config: RunConfig) -> list[str]:
     from arise.training.resume import RESUMABLE_BOOKKEEPING
 
     ends = ["epochs", "max_hours", "target_return"]
-    try:
-        trained = validate(without_retired(read_json(run_dir / "config.json")), source=f"{run_dir}/config.json")
-    except ConfigError:  # the resume's own checks name what is wrong with the file
-        trained = config
+    trained = _trained_config(run_dir) or config
     values = config.model_dump(mode="json")
     keys = ends + sorted(key for key in RESUMABLE_BOOKKEEPING - {*ends, "plot"}
                          if getattr(trained, key) != getattr(config, key))
